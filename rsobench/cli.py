@@ -1,0 +1,121 @@
+"""The ``rsobench`` command line: a thin layer over the library.
+
+Exit codes: 0 success, 1 a check failed (``verify``), 2 bad input (a one-line error,
+no traceback), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import RsobenchError, SpecError
+
+DEFAULT_SPEC = "iss-small"
+
+
+def spec_search_path() -> list[Path]:
+    """Folders searched for ``<name>.toml`` when ``--spec`` is a name, not a file."""
+    folders = [Path(p) for p in os.environ.get("RSOBENCH_SPECS", "").split(os.pathsep) if p]
+    folders += [Path.cwd() / "datasets", Path(__file__).resolve().parent.parent / "datasets"]
+    return folders
+
+
+def find_spec(name_or_path: str) -> Path:
+    """Resolve ``--spec``: a TOML file path, or the name of a shipped spec (``iss-small``)."""
+    path = Path(name_or_path)
+    if path.is_file():
+        return path
+    for folder in spec_search_path():
+        candidate = folder / f"{name_or_path}.toml"
+        if candidate.is_file():
+            return candidate
+    shipped = sorted({p.stem for f in spec_search_path() if f.is_dir() for p in f.glob("*.toml")})
+    raise SpecError("--spec", name_or_path, f"a TOML file or a shipped spec name ({', '.join(shipped) or 'none found'})")
+
+
+def _generate(args) -> int:
+    from .dataset import generate
+    from .spec import load_spec
+    from .verify import dataset_card
+
+    spec = load_spec(find_spec(args.spec))
+    result = generate(spec, out=args.out, workers=args.workers, scheduler=args.scheduler,
+                      chunk_size=args.chunk_size, progress=not args.no_progress)
+    print(f"dataset: {result.folder}  ({result.samples} samples: {result.rendered} rendered, "
+          f"{result.reused} reused, {result.seconds:.1f} s)")
+    print(dataset_card(result.folder))
+    return 0
+
+
+def _verify(args) -> int:
+    from .verify import verify
+
+    problems = verify(args.path)
+    for line in problems:
+        print(line)
+    if problems:
+        print(f"{args.path}: {len(problems)} problem(s)", file=sys.stderr)
+        return 1
+    print(f"{args.path}: OK, every file matches the manifest and the index is consistent")
+    return 0
+
+
+def _info(args) -> int:
+    from .verify import dataset_card
+
+    print(dataset_card(args.path))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    parser = argparse.ArgumentParser(
+        prog="rsobench", formatter_class=fmt,
+        description="Dataset generator and benchmark for images and poses of resident space objects.")
+    parser.add_argument("--version", action="version", version=f"rsobench {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    gen = sub.add_parser("generate", formatter_class=fmt, help="render a dataset from a spec",
+                         description="Render a dataset from a spec into OUT/<name>-<version>; "
+                                     "re-running resumes where a run stopped.")
+    gen.add_argument("--spec", default=DEFAULT_SPEC,
+                     help="spec TOML file, or the name of a shipped spec (iss-tiny, iss-small, iss-paper)")
+    gen.add_argument("--out", default="data", help="parent folder of datasets")
+    gen.add_argument("--workers", type=int, default=1,
+                     help="worker processes of the local dask cluster (each keeps one Blender scene)")
+    gen.add_argument("--scheduler", default=None, help="address of an existing dask scheduler (tcp://host:port)")
+    gen.add_argument("--chunk-size", type=int, default=None, help="frames per task (default: automatic)")
+    gen.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    gen.set_defaults(run=_generate)
+
+    ver = sub.add_parser("verify", formatter_class=fmt, help="re-hash a dataset against its manifest",
+                         description="Re-hash every file against the manifest and check the index; "
+                                     "exit 1 listing what is wrong.")
+    ver.add_argument("path", help="dataset folder")
+    ver.set_defaults(run=_verify)
+
+    info = sub.add_parser("info", formatter_class=fmt, help="print a short dataset card")
+    info.add_argument("path", help="dataset folder")
+    info.set_defaults(run=_info)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``rsobench`` console script."""
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except RsobenchError as exc:
+        print(f"rsobench: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("rsobench: interrupted; finished work is kept, re-run the same command to resume", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,88 @@
+"""PyTorch access to a generated dataset.
+
+>>> from rsobench.data import RSODataset
+>>> train = RSODataset("data/iss-small-1.0.0", split="train")
+>>> image, target = train[0]      # image: (1, H, W) float32; target: dict of label tensors
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from .dataset import ROTATION_COLUMNS, load_index
+from .errors import SpecError
+from .exr import read_exr
+
+SPLIT_NAMES = ("train", "val", "test", "all")
+
+
+def load_images(folder: str | Path, relpaths, threads: int = 8) -> np.ndarray:
+    """Read EXR images into one (N, H, W) float32 array, with a thread pool."""
+    folder = Path(folder)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        images = list(pool.map(lambda rel: read_exr(folder / rel), relpaths))
+    return np.stack(images) if images else np.zeros((0, 0, 0), np.float32)
+
+
+class RSODataset(Dataset):
+    """A split of an rsobench dataset as a PyTorch ``Dataset``.
+
+    Parameters
+    ----------
+    path : path
+        The dataset folder (``<out>/<name>-<version>``).
+    split : {"train", "val", "test", "all"}
+    image : str
+        Index column holding the image paths, ``"clean_path"`` by default.
+    preload : bool
+        Read every image of the split into memory at construction (fast for whole-split
+        training; a 1,000-image split loads in about a second).
+    transform : callable, optional
+        Applied to the (1, H, W) image tensor.
+
+    Each item is ``(image, target)``: ``image`` a (1, H, W) float32 tensor on the
+    photometric scale, ``target`` a dict with ``R`` (3, 3), ``q`` (4,), ``euler`` (3,),
+    ``sample_id`` and ``rotation_group``.
+    """
+
+    def __init__(self, path: str | Path, split: str = "train", image: str = "clean_path",
+                 preload: bool = True, transform=None):
+        if split not in SPLIT_NAMES:
+            raise SpecError("split", split, f"one of {', '.join(SPLIT_NAMES)}")
+        self.folder = Path(path)
+        index = load_index(self.folder)
+        if image not in index.columns or not image.endswith("_path"):
+            paths = [c for c in index.columns if c.endswith("_path")]
+            raise SpecError("image", image, f"an image path column of the index: {', '.join(paths)}")
+        self.index = index if split == "all" else index[index.split == split].reset_index(drop=True)
+        self.image_column = image
+        self.transform = transform
+        self.rotations = torch.from_numpy(self.index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)).float()
+        self.quaternions = torch.from_numpy(self.index[["qw", "qx", "qy", "qz"]].to_numpy()).float()
+        self.eulers = torch.from_numpy(self.index[["euler_x", "euler_y", "euler_z"]].to_numpy()).float()
+        self.images = (torch.from_numpy(load_images(self.folder, self.index[image])) if preload else None)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int):
+        if self.images is not None:
+            image = self.images[i]
+        else:
+            image = torch.from_numpy(read_exr(self.folder / self.index[self.image_column].iat[i]))
+        image = image.unsqueeze(0)
+        if self.transform is not None:
+            image = self.transform(image)
+        target = {
+            "R": self.rotations[i],
+            "q": self.quaternions[i],
+            "euler": self.eulers[i],
+            "sample_id": int(self.index.sample_id.iat[i]),
+            "rotation_group": int(self.index.rotation_group.iat[i]),
+        }
+        return image, target

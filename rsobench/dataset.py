@@ -1,0 +1,326 @@
+"""Dataset generation: spec -> geometry -> renders -> Parquet index + manifest.
+
+A dataset lives in ``<out>/<name>-<version>/``:
+
+- ``spec.json``: the resolved spec, written first; it claims the folder for that spec.
+- ``clean/<sample_id>.exr``: the clean renders (single channel, photometric scale).
+- ``index.parquet``: one row per sample (labels, split, rotation group, paths, hashes).
+- ``manifest.json``: written last; its presence means the dataset is complete. It holds
+  the spec and its hash, versions, the camera and geometry, counts, duplicate-rotation
+  statistics and the sha256 of every file.
+
+Re-running resumes: frames whose file exists are not rendered again. A spec with another
+hash never writes into an existing folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import time
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from . import __version__
+from .cluster import chunked, cpu_count, dask_client, run_chunks
+from .errors import DatasetError, GeometryError
+from .geometry import Observation, Observer, find_best_pass, observe, parse_tle, pixel_scale_arcsec
+from .orientations import (assign_splits, canonical_quaternions, duplicate_statistics, orientation_set,
+                           rotation_groups, split_leakage)
+from .render import clean_relpath, render_chunk, scene_info
+from .scene import R_CAM_WORLD, SceneConfig
+from .spec import DatasetSpec, parse_utc, sha256_file
+
+MANIFEST_SCHEMA_VERSION = 1
+SPEC_FILE = "spec.json"
+INDEX_FILE = "index.parquet"
+MANIFEST_FILE = "manifest.json"
+ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
+DEPENDENCIES = ("bpy", "numpy", "scipy", "pyarrow", "pandas", "astropy", "sgp4", "OpenEXR", "distributed")
+
+CONVENTIONS = {
+    "camera_frame": "OpenCV: x right, y down, z along the optical axis into the scene",
+    "body_frame": "the model's own axes (procedural ISS: x along the pressurized modules, "
+                  "y along the truss, z completing a right-handed frame)",
+    "R": "r00..r22 row-major; maps body to camera: p_cam = R p_obj + t, t = (0, 0, range_m)",
+    "q": "qw, qx, qy, qz: unit quaternion of R, scalar first, qw >= 0",
+    "euler": "euler_x, euler_y, euler_z: radians given to Blender rotation_euler in mode 'XYZ' "
+             "(scipy from_euler('xyz', ...)); R == camera.rotation_world @ from_euler('xyz', euler)",
+    "image": "single-channel float32, photometric scale: 1.0 = sensor full scale; a white "
+             "Lambertian plate facing the sun reads render.exposure",
+}
+
+
+@dataclass(frozen=True)
+class GenerateResult:
+    """What :func:`generate` did."""
+
+    folder: Path
+    samples: int
+    rendered: int
+    reused: int
+    seconds: float
+    counts: dict
+
+
+def dataset_folder(spec: DatasetSpec, out: str | Path) -> Path:
+    """``<out>/<name>-<version>``."""
+    return Path(out) / spec.dataset_id
+
+
+def resolve_observation(spec: DatasetSpec) -> Observation:
+    """The observation geometry of a spec: range, elevation and sun direction.
+
+    Raises
+    ------
+    GeometryError
+        When the object is not visible (below the horizon or in shadow) at an explicit
+        time, or no moment qualifies in the ``auto`` search window.
+    """
+    sat = parse_tle(*spec.orbit.tle)
+    observer = Observer(spec.observer.latitude_deg, spec.observer.longitude_deg, spec.observer.altitude_m)
+    if spec.orbit.time == "auto":
+        return find_best_pass(sat, observer, days=spec.orbit.search_days,
+                              min_elevation_deg=spec.orbit.min_elevation_deg,
+                              max_sun_elevation_deg=spec.orbit.max_sun_elevation_deg)
+    obs = observe(sat, observer, parse_utc(spec.orbit.time, "orbit.time"))
+    if obs.elevation_deg < spec.orbit.min_elevation_deg:
+        raise GeometryError(
+            f"orbit.time = {spec.orbit.time!r}: the object is at elevation {obs.elevation_deg:.1f} deg, "
+            f"below orbit.min_elevation_deg = {spec.orbit.min_elevation_deg:g}; use time = 'auto' to find a pass")
+    if not obs.sunlit:
+        raise GeometryError(f"orbit.time = {spec.orbit.time!r}: the object is in the Earth's shadow "
+                            "and would render black; use time = 'auto' to find a sunlit pass")
+    return obs
+
+
+def scene_config(spec: DatasetSpec, obs: Observation, threads: int = 0) -> SceneConfig:
+    """The renderer's settings for a spec and its observation."""
+    model_path = spec.model_path
+    return SceneConfig(
+        model="iss" if model_path is None else str(model_path),
+        model_scale=spec.object.scale,
+        resolution=spec.resolution,
+        pixel_pitch_um=spec.telescope.pixel_pitch_um,
+        focal_length_m=spec.telescope.focal_length_m,
+        range_m=obs.range_m,
+        sun_direction_cam=tuple(float(v) for v in obs.sun_direction_cam),
+        samples=spec.render.samples,
+        seed=spec.render.seed,
+        exposure=spec.render.exposure,
+        threads=threads,
+    )
+
+
+def camera_model(spec: DatasetSpec, obs: Observation) -> dict:
+    """Pinhole intrinsics and the fixed camera pose, for the manifest."""
+    width, height = spec.resolution
+    focal_px = spec.telescope.focal_length_m / (spec.telescope.pixel_pitch_um * 1e-6)
+    return {
+        "model": "pinhole",
+        "width": width,
+        "height": height,
+        "fx": focal_px,
+        "fy": focal_px,
+        "cx": width / 2,
+        "cy": height / 2,
+        "pixel_scale_arcsec": pixel_scale_arcsec(spec.telescope.pixel_pitch_um, spec.telescope.focal_length_m),
+        "metres_per_pixel_at_range": obs.range_m / focal_px,
+        "rotation_world": R_CAM_WORLD.tolist(),
+        "translation_m": [0.0, 0.0, obs.range_m],
+    }
+
+
+def sample_table(spec: DatasetSpec, obs: Observation) -> pd.DataFrame:
+    """The per-sample labels, groups and splits of a spec (no files)."""
+    euler, r_obj = orientation_set(spec.orientations, spec.seed)
+    rotation = R_CAM_WORLD @ r_obj
+    groups = rotation_groups(rotation)
+    splits = assign_splits(groups, spec.splits, spec.seed)
+    quats = canonical_quaternions(rotation)
+    n = len(euler)
+    columns = {
+        "sample_id": np.arange(n, dtype=np.int64),
+        "split": splits.astype(str),
+        "rotation_group": groups,
+        "group_size": np.bincount(groups)[groups].astype(np.int64),
+        "euler_x": euler[:, 0], "euler_y": euler[:, 1], "euler_z": euler[:, 2],
+    }
+    flat = rotation.reshape(n, 9)
+    columns.update({name: flat[:, k] for k, name in enumerate(ROTATION_COLUMNS)})
+    columns.update({name: quats[:, k] for k, name in enumerate(("qw", "qx", "qy", "qz"))})
+    columns["range_m"] = np.full(n, obs.range_m)
+    columns["clean_path"] = [clean_relpath(i) for i in range(n)]
+    return pd.DataFrame(columns)
+
+
+def claim_folder(folder: Path, spec: DatasetSpec) -> None:
+    """Create the dataset folder for this spec, or check that it already is this spec's."""
+    spec_sha = spec.sha256()
+    claim = folder / SPEC_FILE
+    if claim.exists():
+        try:
+            existing = json.loads(claim.read_text())["spec_sha256"]
+        except (ValueError, KeyError):
+            raise DatasetError(f"{claim} is unreadable: remove the folder {folder} or choose another --out") from None
+        if existing != spec_sha:
+            raise DatasetError(
+                f"{folder} holds dataset {spec.dataset_id} of another spec (spec_sha256 {existing[:12]}, "
+                f"this spec {spec_sha[:12]}): bump the spec's version or choose another --out")
+        return
+    if folder.exists() and any(folder.iterdir()):
+        raise DatasetError(f"{folder} exists and is not an rsobench dataset folder (no {SPEC_FILE})")
+    folder.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(claim, {"spec_sha256": spec_sha, "spec": spec.resolved()})
+
+
+def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, scheduler: str | None = None,
+             chunk_size: int | None = None, progress: bool = True) -> GenerateResult:
+    """Render a spec's dataset into ``<out>/<name>-<version>``, resuming finished work.
+
+    Parameters
+    ----------
+    spec : DatasetSpec
+        From :func:`rsobench.spec.load_spec`.
+    out : path
+        Parent folder of datasets.
+    workers : int
+        Worker processes of the LocalCluster; each keeps one Blender scene.
+    scheduler : str, optional
+        Address of an existing dask scheduler to use instead of a LocalCluster.
+    chunk_size : int, optional
+        Frames per task (default: about 20 tasks per worker, at most 16 frames each).
+    progress : bool
+        Show a progress bar.
+    """
+    start = time.perf_counter()
+    if workers < 1:
+        from .errors import SpecError
+        raise SpecError("--workers", workers, "an integer of at least 1")
+    obs = resolve_observation(spec)
+    folder = dataset_folder(spec, out)
+    claim_folder(folder, spec)
+    _remove_partial_files(folder)
+    table = sample_table(spec, obs)
+    threads = 0 if scheduler else max(1, cpu_count() // workers)
+    config = scene_config(spec, obs, threads)
+    todo = [(int(i), tuple(map(float, e))) for i, e, path in
+            zip(table.sample_id, table[["euler_x", "euler_y", "euler_z"]].to_numpy(), table.clean_path)
+            if not (folder / path).exists()]
+    done_before = len(table) - len(todo)
+    manifest_path = folder / MANIFEST_FILE
+    if not todo and manifest_path.exists():
+        manifest = load_manifest(folder)
+        return GenerateResult(folder, len(table), 0, len(table), time.perf_counter() - start, manifest["counts"])
+
+    size = chunk_size or max(1, min(16, math.ceil(len(todo) / (20 * workers))))
+    with dask_client(workers, scheduler) as client:
+        if todo:
+            infos = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
+                               description=f"render {spec.dataset_id}", unit="frame",
+                               total=len(table), initial=done_before, progress=progress)
+            model = infos[0]
+        else:
+            model = client.submit(scene_info, config, pure=False).result()
+
+    table["clean_sha256"] = [sha256_file(folder / p) for p in table.clean_path]
+    write_parquet_atomic(folder / INDEX_FILE, table)
+    counts = {name: int((table.split == name).sum()) for name in ("train", "val", "test")}
+    counts["total"] = len(table)
+    manifest = build_manifest(spec, obs, table, model, folder, counts)
+    write_json_atomic(manifest_path, manifest)
+    return GenerateResult(folder, len(table), len(todo), done_before, time.perf_counter() - start, counts)
+
+
+def build_manifest(spec: DatasetSpec, obs: Observation, table: pd.DataFrame, model: dict,
+                   folder: Path, counts: dict) -> dict:
+    """The manifest of a finished dataset (see the module docstring)."""
+    groups = table.rotation_group.to_numpy()
+    splits = table.split.to_numpy()
+    files = {p: h for p, h in zip(table.clean_path, table.clean_sha256)}
+    for name in (SPEC_FILE, INDEX_FILE):
+        files[name] = sha256_file(folder / name)
+    camera = camera_model(spec, obs)
+    span_m = float(np.hypot(*sorted(model.get("bbox_size_m", [0, 0, 0]))[-2:]))
+    return {
+        "manifest_schema_version": MANIFEST_SCHEMA_VERSION,
+        "name": spec.name,
+        "version": spec.version,
+        "dataset_id": spec.dataset_id,
+        "spec_sha256": spec.sha256(),
+        "render_sha256": spec.render_sha256(),
+        "spec": spec.resolved(),
+        "rsobench_version": __version__,
+        "versions": _versions(),
+        "conventions": CONVENTIONS,
+        "camera_rotation_world": R_CAM_WORLD.tolist(),
+        "camera": camera,
+        "geometry": {**obs.to_dict(), "object_span_px": span_m / camera["metres_per_pixel_at_range"]},
+        "model": model,
+        "counts": counts,
+        "duplicates": duplicate_statistics(groups),
+        "splits": {"method": spec.splits.method,
+                   "flagged": spec.splits.method == "random",
+                   **split_leakage(groups, splits)},
+        "files": dict(sorted(files.items())),
+    }
+
+
+def _versions() -> dict:
+    versions = {"python": platform.python_version()}
+    for name in DEPENDENCIES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def _remove_partial_files(folder: Path) -> None:
+    """Delete ``*.tmp`` files that a killed run left behind."""
+    for tmp in folder.rglob("*.tmp"):
+        tmp.unlink(missing_ok=True)
+
+
+def write_json_atomic(path: Path, data: dict) -> None:
+    """Write JSON under a temporary name, then rename it into place."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
+    os.replace(tmp, path)
+
+
+def write_parquet_atomic(path: Path, frame: pd.DataFrame) -> None:
+    """Write a DataFrame as Parquet under a temporary name, then rename it into place."""
+    tmp = path.with_name(path.name + ".tmp")
+    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp, compression="zstd")
+    os.replace(tmp, path)
+
+
+def _require_dataset(path: str | Path) -> Path:
+    folder = Path(path)
+    if not (folder / MANIFEST_FILE).is_file():
+        if (folder / SPEC_FILE).is_file():
+            raise DatasetError(f"{folder} is an unfinished dataset (no {MANIFEST_FILE}): "
+                               "re-run `rsobench generate` with the same spec to finish it")
+        raise DatasetError(f"{folder} is not an rsobench dataset (no {MANIFEST_FILE})")
+    return folder
+
+
+def load_manifest(path: str | Path) -> dict:
+    """The manifest of a finished dataset."""
+    folder = _require_dataset(path)
+    return json.loads((folder / MANIFEST_FILE).read_text())
+
+
+def load_index(path: str | Path) -> pd.DataFrame:
+    """The index of a finished dataset as a pandas DataFrame, one row per sample."""
+    folder = _require_dataset(path)
+    return pq.read_table(folder / INDEX_FILE).to_pandas()

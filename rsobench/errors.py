@@ -1,0 +1,39 @@
+"""Errors that rsobench reports to users.
+
+Every error raised for bad input names the field, the value and what is allowed, so
+that the command line can print it as one line without a traceback.
+"""
+
+from __future__ import annotations
+
+
+class RsobenchError(Exception):
+    """Base class of every error rsobench reports to a user as one line."""
+
+
+class SpecError(RsobenchError, ValueError):
+    """A dataset spec (or another user input) holds a value that is not allowed.
+
+    Parameters
+    ----------
+    field : str
+        Dotted name of the field, e.g. ``"orbit.tle[1]"``.
+    value : object
+        The value that was given.
+    allowed : str
+        What is allowed instead, in words.
+    """
+
+    def __init__(self, field: str, value: object, allowed: str):
+        self.field = field
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"{field} = {value!r}: {allowed}")
+
+
+class GeometryError(RsobenchError):
+    """The orbit, observer and time give no usable observation (e.g. never visible)."""
+
+
+class DatasetError(RsobenchError):
+    """A dataset folder is missing, inconsistent, or belongs to another spec."""

@@ -1,0 +1,143 @@
+"""Orientation sets, rotation groups and split assignment.
+
+Conventions (see the README): ``R_obj = scipy Rotation.from_euler('xyz', euler)`` maps the
+object's body frame to the Blender world (extrinsic x, then y, then z, the angles given to
+Blender's ``rotation_euler`` in mode ``'XYZ'``). The pose label is
+``R = R_cam_world @ R_obj``.
+
+The paper's 24 x 24 x 24 Euler grid holds only ~6,400 distinct rotations among 13,824
+poses; samples with the same rotation share a ``rotation_group`` so that a grouped split
+never puts one rotation in two splits.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from .spec import OrientationSpec, SplitSpec
+
+SPLITS = ("train", "val", "test")
+# Dataset-level random streams; per-sample streams use spawn_key=(sample_index,) with
+# sample_index < 2**32, so these keys never collide with them.
+STREAM_ORIENTATIONS = 2**32 + 1
+STREAM_SPLITS = 2**32 + 2
+# Two rotations closer than this (quaternion chordal distance) are the same rotation.
+SAME_ROTATION_TOL = 1e-6
+
+
+def dataset_rng(root_seed: int, stream: int) -> np.random.Generator:
+    """Generator of one dataset-level random stream of the spec's root seed."""
+    return np.random.default_rng(np.random.SeedSequence(root_seed, spawn_key=(stream,)))
+
+
+def sample_rng(root_seed: int, sample_index: int) -> np.random.Generator:
+    """Generator of one sample: independent of sharding, worker count and order."""
+    return np.random.default_rng(np.random.SeedSequence(root_seed, spawn_key=(sample_index,)))
+
+
+def orientation_set(spec: OrientationSpec, root_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Euler angles and body-to-world rotation matrices of an orientation set.
+
+    Returns
+    -------
+    euler : (N, 3) float64
+        XYZ Euler angles in radians, as given to Blender.
+    rotation : (N, 3, 3) float64
+        ``Rotation.from_euler('xyz', euler).as_matrix()``.
+
+    For ``euler-grid`` the angles are the set and the matrices follow from them; for
+    ``uniform`` the rotations are drawn (Shoemake's method, via scipy) and the angles are
+    derived from them.
+    """
+    if spec.kind == "euler-grid":
+        axes = [np.arange(n) * (2 * np.pi / n) for n in spec.steps]
+        ex, ey, ez = np.meshgrid(*axes, indexing="ij")
+        euler = np.stack([ex.ravel(), ey.ravel(), ez.ravel()], axis=1)
+        rotation = Rotation.from_euler("xyz", euler)
+    else:
+        rotation = Rotation.random(spec.count, random_state=dataset_rng(root_seed, STREAM_ORIENTATIONS))
+        euler = rotation.as_euler("xyz")
+    return euler, rotation.as_matrix()
+
+
+def canonical_quaternions(matrices: np.ndarray) -> np.ndarray:
+    """Unit quaternions (qw, qx, qy, qz) of rotation matrices, scalar first, ``qw >= 0``.
+
+    At ``qw == 0`` the first non-zero component is made positive (scipy's canonical form).
+    """
+    q = Rotation.from_matrix(matrices).as_quat(canonical=True)
+    return q[..., [3, 0, 1, 2]]
+
+
+def rotation_groups(matrices: np.ndarray, tol: float = SAME_ROTATION_TOL) -> np.ndarray:
+    """Group id per sample: equal exactly for samples with the same rotation.
+
+    Rotations are compared by their quaternions (q and -q are the same rotation), with
+    a tolerance far below any grid step. Ids count from 0 in order of first appearance.
+    """
+    q = Rotation.from_matrix(matrices).as_quat()
+    n = len(q)
+    both = np.concatenate([q, -q])
+    pairs = cKDTree(both).query_pairs(tol, output_type="ndarray")
+    rows, cols = pairs[:, 0] % n, pairs[:, 1] % n
+    graph = coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    _, first = np.unique(labels, return_index=True)
+    order = np.empty(len(first), dtype=np.int64)
+    order[np.argsort(first)] = np.arange(len(first))
+    return order[labels]
+
+
+def duplicate_statistics(groups: np.ndarray) -> dict:
+    """How often rotations repeat: counts for the manifest."""
+    sizes = np.bincount(groups)
+    return {
+        "samples": int(len(groups)),
+        "distinct_rotations": int(len(sizes)),
+        "samples_sharing_a_rotation": int(sizes[sizes > 1].sum()),
+        "max_samples_per_rotation": int(sizes.max()) if len(sizes) else 0,
+        "group_size_histogram": {str(k): int(v) for k, v in zip(*np.unique(sizes, return_counts=True))},
+    }
+
+
+def assign_splits(groups: np.ndarray, spec: SplitSpec, root_seed: int) -> np.ndarray:
+    """Split name per sample.
+
+    ``grouped``: rotation groups in a seeded random order fill train, then val, then test
+    up to their fractions of the samples, so no rotation is in two splits. ``random``:
+    samples in a seeded random order, as the paper did (rotations then leak across splits).
+    """
+    rng = dataset_rng(root_seed, STREAM_SPLITS)
+    n = len(groups)
+    bounds = np.cumsum([spec.train, spec.val]) * n
+    if spec.method == "random":
+        position = np.empty(n)
+        position[rng.permutation(n)] = np.arange(n)
+    else:
+        sizes = np.bincount(groups)
+        order = rng.permutation(len(sizes))
+        start = np.empty(len(sizes))
+        start[order] = np.cumsum(sizes[order]) - sizes[order]
+        position = start[groups]
+    names = np.array(SPLITS, dtype=object)
+    return names[np.searchsorted(bounds, position, side="right")]
+
+
+def split_leakage(groups: np.ndarray, splits: np.ndarray) -> dict:
+    """How much the splits share rotations: groups in two or more splits, and the share of
+    val and test samples whose rotation is also in train (0 for a grouped split)."""
+    splits = np.asarray(splits)
+    train_groups = set(groups[splits == "train"].tolist())
+    per_group = {}
+    for g, s in zip(groups.tolist(), splits.tolist()):
+        per_group.setdefault(g, set()).add(s)
+    leak = {"rotations_in_several_splits": sum(len(s) > 1 for s in per_group.values())}
+    for name in ("val", "test"):
+        members = groups[splits == name]
+        seen = np.array([g in train_groups for g in members.tolist()], dtype=bool)
+        leak[f"{name}_samples_with_rotation_in_train"] = float(seen.mean()) if len(seen) else 0.0
+    return leak

@@ -1,0 +1,441 @@
+"""Dataset specs: frozen dataclasses loaded from TOML.
+
+A spec says everything that determines a dataset: the object, the orientation set, the
+telescope and camera, the observer, the orbit and time, the render settings and the
+splits. Loading validates every field; each error names the field, the value and what
+is allowed, and unknown keys are rejected.
+
+A dataset's identity is ``name`` + semantic ``version`` + the sha256 of the canonical
+(sorted-key JSON) resolved spec, see :meth:`DatasetSpec.sha256`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import re
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from .errors import SpecError
+
+SPEC_SCHEMA_VERSION = 1
+PROCEDURAL_ISS = "iss"
+MODEL_SUFFIXES = (".blend", ".glb", ".gltf", ".obj")
+_NAME_RE = re.compile(r"^[a-z0-9][a-z0-9._-]*$")
+_SEMVER_RE = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
+
+
+def _check(ok: bool, field_name: str, value: object, allowed: str) -> None:
+    if not ok:
+        raise SpecError(field_name, value, allowed)
+
+
+def _positive(field_name: str, value: float) -> None:
+    _check(value > 0, field_name, value, "must be > 0")
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """The rendered object.
+
+    ``model`` is ``"iss"`` for the procedural ISS, or a path to a ``.blend``, ``.glb``,
+    ``.gltf`` or ``.obj`` file (relative paths are taken from the spec file's folder).
+    ``scale`` is metres per model unit. The model's own axes are its body frame.
+    """
+
+    model: str = PROCEDURAL_ISS
+    scale: float = 1.0
+
+    def validate(self, base_dir: Path) -> None:
+        _positive("object.scale", self.scale)
+        if self.model == PROCEDURAL_ISS:
+            return
+        path = self.model_path(base_dir)
+        _check(path.suffix.lower() in MODEL_SUFFIXES, "object.model", self.model,
+               f"'{PROCEDURAL_ISS}' or a model file ending in {', '.join(MODEL_SUFFIXES)}")
+        _check(path.is_file(), "object.model", self.model, f"no such file: {path}")
+
+    def model_path(self, base_dir: Path) -> Path:
+        """Absolute path of a user model file (relative paths start at ``base_dir``)."""
+        path = Path(self.model).expanduser()
+        return path if path.is_absolute() else (base_dir / path).resolve()
+
+
+@dataclass(frozen=True)
+class OrientationSpec:
+    """The set of object orientations.
+
+    ``kind = "euler-grid"``: XYZ Euler angles ``k * 360 / steps`` per axis (``steps`` one
+    number, or three for x, y, z), as the paper's 24 x 24 x 24 grid. Such a grid repeats
+    rotations; rsobench groups them (see :mod:`rsobench.orientations`).
+    ``kind = "uniform"``: ``count`` rotations drawn uniformly on SO(3) from the spec seed.
+    """
+
+    kind: str = "uniform"
+    steps: tuple[int, int, int] | None = None
+    count: int | None = None
+
+    def validate(self) -> None:
+        _check(self.kind in ("euler-grid", "uniform"), "orientations.kind", self.kind,
+               "one of 'euler-grid', 'uniform'")
+        if self.kind == "euler-grid":
+            _check(self.steps is not None, "orientations.steps", None,
+                   "required for kind = 'euler-grid': steps per axis (one integer or three)")
+            _check(self.count is None, "orientations.count", self.count,
+                   "only for kind = 'uniform'; the grid size follows from steps")
+            for s in self.steps:
+                _check(1 <= s <= 360, "orientations.steps", list(self.steps),
+                       "integers from 1 to 360")
+        else:
+            _check(self.count is not None, "orientations.count", None,
+                   "required for kind = 'uniform': the number of rotations")
+            _check(self.steps is None, "orientations.steps", self.steps,
+                   "only for kind = 'euler-grid'")
+            _check(1 <= self.count <= 1_000_000, "orientations.count", self.count,
+                   "an integer from 1 to 1000000")
+
+    @property
+    def size(self) -> int:
+        """Number of samples the set holds."""
+        if self.kind == "euler-grid":
+            return self.steps[0] * self.steps[1] * self.steps[2]
+        return self.count
+
+
+@dataclass(frozen=True)
+class TelescopeSpec:
+    """Telescope and camera. The effective pixel is ``pixel_size_um * binning``."""
+
+    aperture_m: float = 0.5
+    focal_length_m: float = 8.0
+    pixel_size_um: float = 2.9
+    sensor_px: tuple[int, int] = (1920, 1080)
+    binning: int = 8
+
+    def validate(self) -> None:
+        for name in ("aperture_m", "focal_length_m", "pixel_size_um"):
+            _positive(f"telescope.{name}", getattr(self, name))
+        _check(all(n > 0 for n in self.sensor_px), "telescope.sensor_px", list(self.sensor_px),
+               "[width, height], positive integers")
+        _check(1 <= self.binning <= 64, "telescope.binning", self.binning, "an integer from 1 to 64")
+        for n, axis in zip(self.sensor_px, ("width", "height")):
+            _check(n // self.binning >= 8, "telescope.binning", self.binning,
+                   f"must leave at least 8 binned pixels across the sensor {axis} ({n} px)")
+
+    @property
+    def pixel_pitch_um(self) -> float:
+        """Effective (binned) pixel size in micrometres."""
+        return self.pixel_size_um * self.binning
+
+    @property
+    def binned_px(self) -> tuple[int, int]:
+        """Sensor size in binned pixels (width, height)."""
+        return (self.sensor_px[0] // self.binning, self.sensor_px[1] // self.binning)
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    """Ground observer: geodetic WGS84 latitude, longitude (east positive), altitude."""
+
+    latitude_deg: float = 51.50
+    longitude_deg: float = -2.55
+    altitude_m: float = 60.0
+
+    def validate(self) -> None:
+        _check(-90 <= self.latitude_deg <= 90, "observer.latitude_deg", self.latitude_deg,
+               "degrees from -90 to 90")
+        _check(-180 <= self.longitude_deg <= 360, "observer.longitude_deg", self.longitude_deg,
+               "degrees from -180 to 360 (east positive)")
+        _check(-500 <= self.altitude_m <= 9000, "observer.altitude_m", self.altitude_m,
+               "metres from -500 to 9000")
+
+
+@dataclass(frozen=True)
+class OrbitSpec:
+    """The object's orbit (a TLE) and the moment of observation.
+
+    ``time = "auto"`` picks the highest-elevation moment within ``search_days`` after the
+    TLE epoch at which the object is above ``min_elevation_deg``, sunlit, and the
+    observer's sun is below ``max_sun_elevation_deg``. Otherwise ``time`` is an ISO 8601
+    UTC time (e.g. ``"2008-09-21T04:12:00Z"``).
+    """
+
+    tle: tuple[str, str] = ("", "")
+    time: str = "auto"
+    search_days: float = 3.0
+    min_elevation_deg: float = 10.0
+    max_sun_elevation_deg: float = -6.0
+
+    def validate(self) -> None:
+        from .geometry import parse_tle
+
+        parse_tle(*self.tle)
+        if self.time != "auto":
+            parse_utc(self.time, "orbit.time")
+        _check(0 < self.search_days <= 30, "orbit.search_days", self.search_days,
+               "days, more than 0 and at most 30")
+        _check(0 <= self.min_elevation_deg < 90, "orbit.min_elevation_deg",
+               self.min_elevation_deg, "degrees from 0 to below 90")
+        _check(-90 <= self.max_sun_elevation_deg <= 90, "orbit.max_sun_elevation_deg",
+               self.max_sun_elevation_deg, "degrees from -90 to 90")
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """Cycles settings and the photometric scale.
+
+    ``resolution`` is the read-out region in binned pixels (default: the whole binned
+    sensor), centred on the optical axis. ``exposure`` is the value on the photometric
+    scale (1.0 = sensor full scale) that a white Lambertian plate facing the sun gets.
+    """
+
+    samples: int = 64
+    seed: int = 0
+    exposure: float = 0.5
+    resolution: tuple[int, int] | None = None
+
+    def validate(self, telescope: TelescopeSpec) -> None:
+        _check(1 <= self.samples <= 65536, "render.samples", self.samples,
+               "an integer from 1 to 65536")
+        _check(0 <= self.seed < 2**31, "render.seed", self.seed, "an integer from 0 to 2**31-1")
+        _check(0 < self.exposure <= 100, "render.exposure", self.exposure,
+               "a number above 0 and at most 100 (1.0 = sensor full scale)")
+        if self.resolution is not None:
+            w, h = self.resolution
+            bw, bh = telescope.binned_px
+            _check(8 <= w <= bw and 8 <= h <= bh, "render.resolution", list(self.resolution),
+                   f"[width, height] from 8 up to the binned sensor {bw} x {bh} "
+                   "(telescope.sensor_px / telescope.binning)")
+
+
+@dataclass(frozen=True)
+class SplitSpec:
+    """Train/val/test fractions and how samples are assigned.
+
+    ``method = "grouped"`` (default) assigns whole rotation groups, so no rotation is in
+    two splits. ``method = "random"`` assigns samples independently as the paper did; the
+    same rotation then lands in train and test, so it is flagged in the manifest.
+    """
+
+    train: float = 0.8
+    val: float = 0.1
+    test: float = 0.1
+    method: str = "grouped"
+
+    def validate(self) -> None:
+        for name in ("train", "val", "test"):
+            value = getattr(self, name)
+            _check(0 <= value <= 1, f"splits.{name}", value, "a fraction from 0 to 1")
+        total = self.train + self.val + self.test
+        _check(abs(total - 1) < 1e-9, "splits", [self.train, self.val, self.test],
+               f"train + val + test must sum to 1 (they sum to {total:g})")
+        _check(self.method in ("grouped", "random"), "splits.method", self.method,
+               "one of 'grouped', 'random'")
+
+    @property
+    def fractions(self) -> dict[str, float]:
+        return {"train": self.train, "val": self.val, "test": self.test}
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """A whole dataset spec. Build it with :func:`load_spec` or :func:`spec_from_dict`."""
+
+    name: str
+    version: str
+    seed: int
+    description: str = ""
+    object: ObjectSpec = field(default_factory=ObjectSpec)
+    orientations: OrientationSpec = field(default_factory=OrientationSpec)
+    telescope: TelescopeSpec = field(default_factory=TelescopeSpec)
+    observer: ObserverSpec = field(default_factory=ObserverSpec)
+    orbit: OrbitSpec = field(default_factory=OrbitSpec)
+    render: RenderSpec = field(default_factory=RenderSpec)
+    splits: SplitSpec = field(default_factory=SplitSpec)
+    base_dir: Path = field(default=Path("."), compare=False, repr=False)
+
+    @property
+    def dataset_id(self) -> str:
+        """Folder name of the dataset: ``<name>-<version>``."""
+        return f"{self.name}-{self.version}"
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """Image size (width, height) in pixels."""
+        return self.render.resolution or self.telescope.binned_px
+
+    @property
+    def model_path(self) -> Path | None:
+        """Absolute path of the user's model file, or None for the procedural ISS."""
+        if self.object.model == PROCEDURAL_ISS:
+            return None
+        return self.object.model_path(self.base_dir)
+
+    def resolved(self) -> dict:
+        """The resolved spec as plain JSON-able data (defaults filled in).
+
+        A user model is recorded by the path as written and the sha256 of its bytes, so
+        the hash changes when the file does and not when the folder moves.
+        """
+        data = {"spec_schema_version": SPEC_SCHEMA_VERSION}
+        for f in dataclasses.fields(self):
+            if f.name == "base_dir":
+                continue
+            value = getattr(self, f.name)
+            data[f.name] = _plain(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value)
+        data["render"]["resolution"] = list(self.resolution)
+        if self.model_path is not None:
+            data["object"]["model_sha256"] = sha256_file(self.model_path)
+        return data
+
+    def sha256(self) -> str:
+        """sha256 of the canonical (sorted-key, compact) JSON of :meth:`resolved`."""
+        return canonical_sha256(self.resolved())
+
+    def render_sha256(self) -> str:
+        """sha256 of the parts that determine the clean renders (not splits or metadata)."""
+        data = self.resolved()
+        keep = ("spec_schema_version", "object", "orientations", "telescope", "observer", "orbit", "render")
+        subset = {k: data[k] for k in keep}
+        subset["seed"] = data["seed"] if self.orientations.kind == "uniform" else None
+        return canonical_sha256(subset)
+
+
+def canonical_sha256(data: object) -> str:
+    """sha256 hex digest of sorted-key compact JSON."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
+    """sha256 hex digest of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def parse_utc(text: str, field_name: str) -> datetime:
+    """Parse an ISO 8601 UTC time; naive times are taken as UTC."""
+    try:
+        moment = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except (TypeError, ValueError):
+        raise SpecError(field_name, text, "'auto' or an ISO 8601 UTC time such as '2008-09-21T04:12:00Z'") from None
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=timezone.utc)
+    return moment.astimezone(timezone.utc)
+
+
+def _plain(value):
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+# -- loading ---------------------------------------------------------------------------
+
+_SECTIONS = {
+    "object": ObjectSpec,
+    "orientations": OrientationSpec,
+    "telescope": TelescopeSpec,
+    "observer": ObserverSpec,
+    "orbit": OrbitSpec,
+    "render": RenderSpec,
+    "splits": SplitSpec,
+}
+_TOP_LEVEL = {"name": str, "version": str, "seed": int, "description": str}
+
+
+def load_spec(path: str | Path) -> DatasetSpec:
+    """Load and validate a dataset spec from a TOML file.
+
+    Raises
+    ------
+    SpecError
+        For a missing file, bad TOML, an unknown key or a value that is not allowed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError("spec", str(path), "path of an existing TOML spec file (see datasets/)")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError("spec", str(path), f"valid TOML ({exc})") from None
+    return spec_from_dict(data, base_dir=path.parent.resolve())
+
+
+def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
+    """Build and validate a :class:`DatasetSpec` from parsed TOML data."""
+    allowed = sorted(set(_TOP_LEVEL) | set(_SECTIONS))
+    for key in data:
+        _check(key in allowed, key, data[key], f"unknown key; allowed top-level keys: {', '.join(allowed)}")
+    kwargs = {}
+    for key, kind in _TOP_LEVEL.items():
+        if key in data:
+            kwargs[key] = _coerce(key, data[key], kind)
+        elif key != "description":
+            raise SpecError(key, None, f"required ({kind.__name__})")
+    for key, cls in _SECTIONS.items():
+        table = data.get(key, {})
+        _check(isinstance(table, dict), key, table, "a TOML table")
+        kwargs[key] = _build_section(cls, key, table)
+    spec = DatasetSpec(base_dir=base_dir, **kwargs)
+    _check(bool(_NAME_RE.match(spec.name)), "name", spec.name,
+           "lower-case letters, digits, '.', '_' and '-', starting with a letter or digit")
+    _check(bool(_SEMVER_RE.match(spec.version)), "version", spec.version,
+           "a semantic version MAJOR.MINOR.PATCH such as '1.0.0'")
+    _check(0 <= spec.seed < 2**63, "seed", spec.seed, "an integer from 0 to 2**63-1")
+    spec.object.validate(base_dir)
+    spec.orientations.validate()
+    spec.telescope.validate()
+    spec.observer.validate()
+    spec.orbit.validate()
+    spec.render.validate(spec.telescope)
+    spec.splits.validate()
+    return spec
+
+
+def _build_section(cls, section: str, table: dict):
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in table.items():
+        field_name = f"{section}.{key}"
+        _check(key in names, field_name, value, f"unknown key; allowed keys in [{section}]: {', '.join(names)}")
+        kwargs[key] = _coerce(field_name, value, hints[key])
+    return cls(**kwargs)
+
+
+def _coerce(field_name: str, value, hint):
+    """Check ``value`` against a type hint (str, int, float, tuples, optionals)."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(field_name, value, inner[0])
+    if origin is tuple:
+        kind = args[0]
+        if field_name == "orientations.steps" and isinstance(value, int) and not isinstance(value, bool):
+            value = [value] * 3
+        _check(isinstance(value, list) and len(value) == len(args), field_name, value,
+               f"a list of {len(args)} {kind.__name__} values")
+        return tuple(_coerce(f"{field_name}[{i}]", v, kind) for i, v in enumerate(value))
+    if hint is float:
+        _check(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, value, "a number")
+        return float(value)
+    if hint is int:
+        _check(isinstance(value, int) and not isinstance(value, bool), field_name, value, "an integer")
+        return value
+    if hint is str:
+        _check(isinstance(value, str), field_name, value, "a string")
+        return value
+    raise TypeError(f"unsupported type hint {hint!r} for {field_name}")

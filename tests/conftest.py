@@ -1,0 +1,42 @@
+"""Shared fixtures: the tiny spec rendered once per test session, for real."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+DATASETS = REPO / "datasets"
+
+
+@pytest.fixture(scope="session")
+def tiny_spec():
+    from rsobench.spec import load_spec
+
+    return load_spec(DATASETS / "iss-tiny.toml")
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tiny_spec, tmp_path_factory):
+    """The tiny dataset, generated once with one worker; tests must not modify it."""
+    from rsobench.dataset import generate
+
+    out = tmp_path_factory.mktemp("tiny")
+    result = generate(tiny_spec, out=out, workers=1, progress=False)
+    return result.folder
+
+
+@pytest.fixture
+def tiny_copy(tiny_dataset, tmp_path):
+    """A private copy of the tiny dataset that a test may change."""
+    target = tmp_path / tiny_dataset.name
+    shutil.copytree(tiny_dataset, target)
+    return target
+
+
+def spec_dict(path: Path = DATASETS / "iss-tiny.toml") -> dict:
+    import tomllib
+
+    return tomllib.loads(path.read_text())

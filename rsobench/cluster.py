@@ -44,7 +44,7 @@ def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
         n_workers=workers,
         threads_per_worker=1,
         processes=True,
-        dashboard_address=None,
+        dashboard_address=":0",
         silence_logs=logging.ERROR,
     )
     try:

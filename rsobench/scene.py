@@ -79,14 +79,35 @@ Render settings (from the measurements in DESIGN.md)
     vertices and does not rebuild the BVH when the orientation changes.
     The output is bit-identical for the same euler and config, across renders, renderers
     and processes.
+
+Precision at the true range
+    Cycles traces in float32; at 650 km a ray origin's spacing is 6 cm. Checked against
+    an orthographic camera 1 km away (an exact parallel projection, no precision issue),
+    same seed: at 240 x 135 (256 spp) the total flux agrees to < 6e-4 and no pixel
+    differs by more than 1% of the peak; at 1920 x 1080 (0.24 m pixels) the flux agrees
+    to < 4e-4 and the differences sit on edges and specular glints, as expected from the
+    ~1e-4 difference between the two projections. No shadow acne, cracks or missing
+    parts, so the camera stays a true perspective camera at the true range. One
+    degenerate case exists at any range: where a triangle edge passes exactly through a
+    sample position, the shadow ray from that sample can hit the coplanar neighbour
+    triangle and the sample goes dark (seen once, 1 sample in 1 pixel, for an axis-aligned
+    plate whose diagonal ran through a pixel centre; 0 of 128,000 samples over 20 random
+    orientations of a tessellated plate).
+
+Processes and threads
+    Blender has one global state per process. Building a renderer factory-resets it; a
+    renderer whose scene was replaced by another one rebuilds its own on its next render.
+    Keep one renderer per process (:func:`get_renderer`). Builds and renders are
+    serialised by a module lock, so worker threads of one process may share it.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import threading
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -682,6 +703,7 @@ def iss_geometry() -> tuple[np.ndarray, list[tuple[int, ...]], np.ndarray, np.nd
 # bpy side
 # --------------------------------------------------------------------------------------
 
+_LOCK = threading.RLock()  # bpy is not thread-safe: one build or render at a time
 _ACTIVE: "SceneRenderer | None" = None  # the renderer whose scene is in Blender now
 _CACHED: "SceneRenderer | None" = None  # get_renderer's per-process renderer
 
@@ -746,7 +768,8 @@ class SceneRenderer:
         self._closed = False
         self._frames = 0
         self._info: dict[str, Any] = {}
-        self._build()
+        with _LOCK:
+            self._build()
 
     # ---------------------------------------------------------------- build
     def _build(self) -> None:
@@ -796,9 +819,17 @@ class SceneRenderer:
         cam_data = bpy.data.cameras.new("camera")
         cam_data.type = "PERSP"
         cam_data.lens_unit = "MILLIMETERS"
-        cam_data.lens = cfg.focal_length_m * 1000.0
+        lens_mm = cfg.focal_length_m * 1000.0
+        sensor_mm = cfg.resolution[0] * cfg.pixel_pitch_um / 1000.0
+        # Blender clamps lens and sensor width to >= 1 mm; only their ratio matters for
+        # the projection, so scale both up together when either is below 1 mm.
+        k = max(1.0, 1.0 / lens_mm, 1.0 / sensor_mm)
         cam_data.sensor_fit = "HORIZONTAL"
-        cam_data.sensor_width = cfg.resolution[0] * cfg.pixel_pitch_um / 1000.0
+        cam_data.lens = lens_mm * k
+        cam_data.sensor_width = sensor_mm * k
+        ratio = cam_data.lens / cam_data.sensor_width
+        if abs(ratio / (lens_mm / sensor_mm) - 1.0) > 1e-6:  # pragma: no cover
+            raise RuntimeError(f"camera lens/sensor ratio {ratio} != {lens_mm / sensor_mm}")
         cam_data.shift_x = 0.0
         cam_data.shift_y = 0.0
         cam_data.clip_start = max(cfg.range_m - 1000.0, 1e-3)
@@ -941,7 +972,7 @@ class SceneRenderer:
             if o.type != "MESH" or o.hide_render:
                 continue
             ev = o.evaluated_get(depsgraph)
-            m = bpy.data.meshes.new_from_object(ev, preserve_all_data_layers=False,
+            m = bpy.data.meshes.new_from_object(ev, preserve_all_data_layers=True,
                                                 depsgraph=depsgraph)
             m.transform(post @ o.matrix_world)
             if o.matrix_world.determinant() * post.determinant() < 0:
@@ -1007,9 +1038,9 @@ class SceneRenderer:
             "triangles": len(mesh.loop_triangles),
             "vertices": n,
             "polygons": len(mesh.polygons),
-            "bbox_min_m": [float(v) for v in lo],
-            "bbox_max_m": [float(v) for v in hi],
-            "bbox_size_m": [float(v) for v in hi - lo],
+            "bbox_min_m": [round(float(v), 6) for v in lo],
+            "bbox_max_m": [round(float(v), 6) for v in hi],
+            "bbox_size_m": [round(float(v), 6) for v in hi - lo],
             "materials": [_material_summary(m) for m in mesh.materials],
             "blender_version": bpy.app.version_string,
             "body_frame": (
@@ -1062,7 +1093,6 @@ class SceneRenderer:
                 "bvh_keeper": {"scale": _KEEPER_SCALE, "location_m": list(_KEEPER_LOCATION),
                                "visibility": "shadow rays only"},
             },
-            "build_seconds": round(self._build_s, 3),
         }
 
     # ---------------------------------------------------------------- use
@@ -1072,6 +1102,10 @@ class SceneRenderer:
         Returns a (height, width) float32, C-contiguous array, top row first, on the
         photometric scale (see the module docstring).
         """
+        with _LOCK:
+            return self._render(euler_xyz)
+
+    def _render(self, euler_xyz) -> np.ndarray:
         import bpy
 
         if self._closed:
@@ -1086,9 +1120,12 @@ class SceneRenderer:
         self.workdir.mkdir(parents=True, exist_ok=True)
         self._frames += 1
         path = self.workdir / f"rsobench_scene_{os.getpid()}_{id(self):x}_{self._frames}.exr"
-        scene.render.filepath = str(path)
         try:
-            bpy.ops.render.render(write_still=True)
+            # Render, then save the result with the scene's EXR settings (the same file
+            # as write_still=True gives, without a "Saved: ..." line on stdout per frame).
+            bpy.ops.render.render(write_still=False)
+            result = next(im for im in bpy.data.images if im.type == "RENDER_RESULT")
+            result.save_render(str(path), scene=scene)
             rgb = _read_exr_rgb(path)
         finally:
             try:
@@ -1112,20 +1149,36 @@ class SceneRenderer:
     def close(self) -> None:
         """Drop the scene (factory-reset Blender if this renderer owns it)."""
         global _ACTIVE, _CACHED
-        if self._closed:
-            return
-        self._closed = True
-        if _CACHED is self:
-            _CACHED = None
-        if _ACTIVE is self:
-            _ACTIVE = None
-            import bpy
+        with _LOCK:
+            if self._closed:
+                return
+            self._closed = True
+            if _CACHED is self:
+                _CACHED = None
+            if _ACTIVE is self:
+                _ACTIVE = None
+                import bpy
 
-            bpy.ops.wm.read_factory_settings(use_empty=True)
+                bpy.ops.wm.read_factory_settings(use_empty=True)
 
     @property
     def closed(self) -> bool:
+        """True after :meth:`close`."""
         return self._closed
+
+    @property
+    def object(self):
+        """The Blender mesh object that :meth:`render` rotates (for benchmarks, debugging).
+
+        Only valid while this renderer's scene is the live one (no other renderer built
+        since); :meth:`render` takes care of that, direct bpy use does not.
+        """
+        return self._obj
+
+    @property
+    def build_seconds(self) -> float:
+        """Wall time of the last scene build (kept out of :meth:`model_info`)."""
+        return self._build_s
 
     def __enter__(self) -> "SceneRenderer":
         return self
@@ -1154,11 +1207,12 @@ def get_renderer(config: SceneConfig, workdir: str | Path) -> SceneRenderer:
     renderer is reused whatever ``workdir`` says (its scratch folder is switched to it).
     """
     global _CACHED
-    if _CACHED is not None and not _CACHED.closed and _CACHED.config == config:
-        if Path(workdir) != _CACHED.workdir:
-            _CACHED.workdir = Path(workdir)
+    with _LOCK:
+        if _CACHED is not None and not _CACHED.closed and _CACHED.config == config:
+            if Path(workdir) != _CACHED.workdir:
+                _CACHED.workdir = Path(workdir)
+            return _CACHED
+        if _CACHED is not None:
+            _CACHED.close()
+        _CACHED = SceneRenderer(config, workdir)
         return _CACHED
-    if _CACHED is not None:
-        _CACHED.close()
-    _CACHED = SceneRenderer(config, workdir)
-    return _CACHED

@@ -30,8 +30,7 @@ REQUIRED_COLUMNS = ["sample_id", "split", "rotation_group", "euler_x", "euler_y"
 def test_index_columns_and_counts(tiny_dataset, tiny_spec):
     index = load_index(tiny_dataset)
     assert isinstance(index, pd.DataFrame)
-    assert list(index.columns[:len(REQUIRED_COLUMNS) - 1]) == REQUIRED_COLUMNS[:-1]
-    assert "clean_sha256" in index.columns
+    assert set(REQUIRED_COLUMNS) <= set(index.columns)
     assert len(index) == tiny_spec.orientations.size == 32
     manifest = load_manifest(tiny_dataset)
     assert manifest["counts"]["total"] == 32

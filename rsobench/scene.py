@@ -105,6 +105,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -774,7 +775,7 @@ class SceneRenderer:
     # ---------------------------------------------------------------- build
     def _build(self) -> None:
         global _ACTIVE
-        import bpy
+        bpy = _import_bpy()
 
         t0 = time.perf_counter()
         self.workdir.mkdir(parents=True, exist_ok=True)
@@ -1198,6 +1199,23 @@ def _read_exr_rgb(path: Path) -> np.ndarray:
         else:
             rgb = np.stack([np.asarray(ch[k].pixels, dtype=np.float32) for k in "RGB"], axis=-1)
     return rgb
+
+
+def _import_bpy():
+    """Import ``bpy``, guarding against a ``sys.path`` inherited from a parent that imported it.
+
+    Importing bpy appends Blender's script folders to ``sys.path``; dask's spawned worker
+    processes inherit that path with those folders ahead of site-packages, and Blender's
+    ``scripts/modules`` holds a pure-Python ``bpy`` package that then shadows the real
+    module ("No module named '_bpy'"). Dropping those entries before the first import
+    lets bpy add them back in its own order.
+    """
+    if "bpy" not in sys.modules:
+        marker = os.sep + "bpy" + os.sep
+        sys.path[:] = [p for p in sys.path if not (marker in p and os.sep + "scripts" in p)]
+    import bpy
+
+    return bpy
 
 
 def get_renderer(config: SceneConfig, workdir: str | Path) -> SceneRenderer:

@@ -62,9 +62,9 @@ class RSODataset(Dataset):
         self.index = index if split == "all" else index[index.split == split].reset_index(drop=True)
         self.image_column = image
         self.transform = transform
-        self.rotations = torch.from_numpy(self.index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)).float()
-        self.quaternions = torch.from_numpy(self.index[["qw", "qx", "qy", "qz"]].to_numpy()).float()
-        self.eulers = torch.from_numpy(self.index[["euler_x", "euler_y", "euler_z"]].to_numpy()).float()
+        self.rotations = torch.tensor(self.index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3), dtype=torch.float32)
+        self.quaternions = torch.tensor(self.index[["qw", "qx", "qy", "qz"]].to_numpy(), dtype=torch.float32)
+        self.eulers = torch.tensor(self.index[["euler_x", "euler_y", "euler_z"]].to_numpy(), dtype=torch.float32)
         self.images = (torch.from_numpy(load_images(self.folder, self.index[image])) if preload else None)
 
     def __len__(self) -> int:

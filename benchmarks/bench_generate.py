@@ -3,8 +3,10 @@
 For each sample count (16 and 64 spp at 240 x 135) it times, alternating, ``repeats`` times:
 
 - ``generate`` (the default path: a LocalCluster of one worker, the observation search,
-  scene build, renders, EXR files, hashing, index and manifest) for N1 and N2 frames. The
-  difference gives the per-frame cost, the rest the fixed start-up cost;
+  scene build, renders, degradation, EXR files, hashing, index and manifest) for N1 and
+  N2 frames. The difference gives the per-frame cost, the rest the fixed start-up cost.
+  All runs share one ``out`` folder, so the ePSF is built once (in a warm-up run) and
+  taken from the cache after, as for a user generating several datasets;
 - a bare loop in this process: the same scene (built by rsobench's renderer), then only
   ``obj.rotation_euler = e; bpy.ops.render.render(write_still=True)`` per frame.
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import shutil
 import statistics
 import tempfile
 import threading
@@ -45,12 +48,17 @@ def bench_spec(frames: int, samples: int):
     return spec_from_dict(data, base_dir=REPO / "datasets")
 
 
+OUT = Path(tempfile.mkdtemp(prefix="rsobench-bench-"))
+
+
 def time_generate(frames: int, samples: int, **kwargs) -> float:
+    """Seconds of one ``generate`` of a fresh dataset (the ePSF cache of OUT is kept)."""
     spec = bench_spec(frames, samples)
-    with tempfile.TemporaryDirectory() as out:
-        start = time.perf_counter()
-        generate(spec, out=out, progress=False, **kwargs)
-        return time.perf_counter() - start
+    start = time.perf_counter()
+    result = generate(spec, out=OUT, progress=False, **kwargs)
+    elapsed = time.perf_counter() - start
+    shutil.rmtree(result.folder)
+    return elapsed
 
 
 def bare_loop_seconds_per_frame(frames: int, samples: int) -> float:
@@ -119,6 +127,7 @@ def main() -> None:
     args = parser.parse_args()
     n1, n2 = args.frames
 
+    time_generate(4, 1)   # warm-up: builds the ePSF into the cache of OUT
     results = {}
     for samples in args.samples:
         per_frame, startup, bare = [], [], []

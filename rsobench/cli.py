@@ -64,6 +64,40 @@ def _verify(args) -> int:
     return 0
 
 
+def _preview(args) -> int:
+    from .preview import write_preview
+
+    out = write_preview(args.path, args.out, condition=args.condition, count=args.count, split=args.split)
+    print(f"preview: {out}")
+    return 0
+
+
+def _psf_simulate(args) -> int:
+    from .psf import simulate_star_frames
+    from .spec import load_spec
+
+    spec = load_spec(find_spec(args.spec))
+    condition = spec.condition(args.condition) if args.condition else spec.conditions[0]
+    frames = simulate_star_frames(spec.star_field(condition), Path(args.out), progress=not args.no_progress)
+    print(f"{len(frames)} star frames ({condition.name} of {spec.name}) in {args.out}")
+    return 0
+
+
+def _psf_build(args) -> int:
+    from .psf import build_epsf, write_psf_fits
+
+    if args.kernel_px % 2 == 0:
+        raise SpecError("--kernel-px", args.kernel_px, "an odd number of pixels")
+    result = build_epsf([Path(f) for f in args.frames], oversampling=args.oversampling,
+                        kernel_px=args.kernel_px, maxiters=args.max_iters, progress=not args.no_progress)
+    out = Path(args.out)
+    preview = Path(args.preview) if args.preview else out.with_suffix(".png")
+    write_psf_fits(result, out, preview=preview)
+    print(f"ePSF from {result.n_stars} stars: FWHM {result.fwhm_px:.2f} px, "
+          f"kernel {result.kernel.shape[0]} x {result.kernel.shape[1]} -> {out} (preview {preview})")
+    return 0
+
+
 def _info(args) -> int:
     from .verify import dataset_card
 
@@ -101,6 +135,36 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", formatter_class=fmt, help="print a short dataset card")
     info.add_argument("path", help="dataset folder")
     info.set_defaults(run=_info)
+
+    pre = sub.add_parser("preview", formatter_class=fmt, help="write a PNG grid of clean and degraded pairs")
+    pre.add_argument("path", help="dataset folder")
+    pre.add_argument("--out", default="preview.png", help="PNG file to write")
+    pre.add_argument("--condition", default=None, help="only this degradation condition (default: all)")
+    pre.add_argument("--count", type=int, default=8, help="number of samples")
+    pre.add_argument("--split", default=None, choices=["train", "val", "test"], help="only this split")
+    pre.set_defaults(run=_preview)
+
+    psf = sub.add_parser("psf", formatter_class=fmt, help="simulate star frames; build an ePSF from star frames")
+    psf_sub = psf.add_subparsers(dest="psf_command", required=True, metavar="COMMAND")
+    sim = psf_sub.add_parser("simulate", formatter_class=fmt, help="write simulated star frames (FITS)",
+                             description="Write simulated long-exposure star frames as FITS, from a spec's "
+                                         "telescope and a condition's [stars] table.")
+    sim.add_argument("--out", required=True, help="folder for the FITS frames")
+    sim.add_argument("--spec", default=DEFAULT_SPEC, help="spec TOML file or shipped spec name")
+    sim.add_argument("--condition", default=None, help="condition whose star field to use (default: the first)")
+    sim.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    sim.set_defaults(run=_psf_simulate)
+    bld = psf_sub.add_parser("build", formatter_class=fmt, help="build an ePSF (Anderson's method) from star frames",
+                             description="Detect, select and cut out bright isolated unsaturated stars and "
+                                         "build an effective PSF with photutils' EPSFBuilder.")
+    bld.add_argument("frames", nargs="+", help="star frames (FITS), real or simulated")
+    bld.add_argument("--out", required=True, help="ePSF FITS to write (kernel in the primary HDU)")
+    bld.add_argument("--oversampling", type=int, default=2, help="ePSF oversampling")
+    bld.add_argument("--kernel-px", type=int, default=25, help="kernel size in pixels (odd)")
+    bld.add_argument("--max-iters", type=int, default=10, help="EPSFBuilder iterations")
+    bld.add_argument("--preview", default=None, help="PNG preview (default: OUT with .png)")
+    bld.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    bld.set_defaults(run=_psf_build)
     return parser
 
 

@@ -4,13 +4,20 @@ A dataset lives in ``<out>/<name>-<version>/``:
 
 - ``spec.json``: the resolved spec, written first; it claims the folder for that spec.
 - ``clean/<sample_id>.exr``: the clean renders (single channel, photometric scale).
-- ``index.parquet``: one row per sample (labels, split, rotation group, paths, hashes).
+- ``psf/<condition>.fits`` and ``.png``: each degradation condition's ePSF and preview.
+- ``degraded/<condition>/<sample_id>.exr``: what the sensor reads under that condition.
+- ``index.parquet``: one row per sample and condition (labels, split, rotation group,
+  per-sample degradation parameters and seed, paths, hashes); with one condition, one
+  row per sample.
 - ``manifest.json``: written last; its presence means the dataset is complete. It holds
-  the spec and its hash, versions, the camera and geometry, counts, duplicate-rotation
-  statistics and the sha256 of every file.
+  the spec and its hash, versions, the camera and geometry, the conditions, counts,
+  duplicate-rotation statistics and the sha256 of every file.
 
-Re-running resumes: frames whose file exists are not rendered again. A spec with another
-hash never writes into an existing folder.
+Stages run in order: geometry, renders (reused from a finished dataset under the same
+``out`` whose renders have the same ``render_sha256``, else rendered), PSFs (built once per
+star-field setting and cached under ``<out>/.cache``), degradation. Re-running resumes:
+files that exist are not made again. A spec with another hash never writes into an
+existing folder.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import json
 import math
 import os
 import platform
+import shutil
 import time
 from dataclasses import dataclass
 from importlib import metadata
@@ -31,20 +39,25 @@ import pyarrow.parquet as pq
 
 from . import __version__
 from .cluster import chunked, cpu_count, dask_client, run_chunks
+from .degrade import draw_noise_scale
 from .errors import DatasetError, GeometryError
 from .geometry import Observation, Observer, find_best_pass, observe, parse_tle, pixel_scale_arcsec
 from .orientations import (assign_splits, canonical_quaternions, duplicate_statistics, orientation_set,
                            rotation_groups, split_leakage)
-from .render import clean_relpath, render_chunk, scene_info
+from .psf import build_epsf, read_psf_kernel, simulate_star_frames, write_psf_fits
 from .scene import R_CAM_WORLD, SceneConfig
-from .spec import DatasetSpec, parse_utc, sha256_file
+from .seeds import condition_key, condition_rng
+from .spec import ConditionSpec, DatasetSpec, canonical_sha256, parse_utc, sha256_file
+from .tasks import DegradeJob, clean_relpath, degrade_chunk, degraded_relpath, psf_relpath, render_chunk, scene_info
 
 MANIFEST_SCHEMA_VERSION = 1
 SPEC_FILE = "spec.json"
 INDEX_FILE = "index.parquet"
 MANIFEST_FILE = "manifest.json"
 ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
-DEPENDENCIES = ("bpy", "numpy", "scipy", "pyarrow", "pandas", "astropy", "sgp4", "OpenEXR", "distributed")
+CACHE_DIR = ".cache"
+DEPENDENCIES = ("bpy", "numpy", "scipy", "pyarrow", "pandas", "astropy", "photutils", "sgp4", "OpenEXR",
+                "distributed")
 
 CONVENTIONS = {
     "camera_frame": "OpenCV: x right, y down, z along the optical axis into the scene",
@@ -56,6 +69,9 @@ CONVENTIONS = {
              "(scipy from_euler('xyz', ...)); R == camera.rotation_world @ from_euler('xyz', euler)",
     "image": "single-channel float32, photometric scale: 1.0 = sensor full scale; a white "
              "Lambertian plate facing the sun reads render.exposure",
+    "degraded": "what the sensor reads (PSF + halo, bloom, sky, shot and read noise, whole ADU, "
+                "bias removed; the sky background stays, sky_level), clipped to [0, 1]",
+    "seeds": "sample i under condition c uses SeedSequence(seed, spawn_key=(i, crc32(c)))",
 }
 
 
@@ -159,7 +175,27 @@ def sample_table(spec: DatasetSpec, obs: Observation) -> pd.DataFrame:
     columns.update({name: quats[:, k] for k, name in enumerate(("qw", "qx", "qy", "qz"))})
     columns["range_m"] = np.full(n, obs.range_m)
     columns["clean_path"] = [clean_relpath(i) for i in range(n)]
-    return pd.DataFrame(columns)
+    samples = pd.DataFrame(columns)
+    return pd.concat([_condition_columns(spec, c, samples) for c in spec.conditions], ignore_index=True)
+
+
+def _condition_columns(spec: DatasetSpec, condition: ConditionSpec, samples: pd.DataFrame) -> pd.DataFrame:
+    """The samples' rows under one condition, with their degradation parameters.
+
+    The parameters are the first draws of each sample's condition stream, so they are
+    known without degrading (the worker draws them the same way).
+    """
+    rows = samples.copy()
+    sensor = condition.sensor
+    scales = np.array([draw_noise_scale(sensor, condition_rng(spec.seed, int(i), condition.name))
+                       for i in rows.sample_id])
+    rows["condition"] = condition.name
+    rows["degraded_path"] = [degraded_relpath(condition.name, int(i)) for i in rows.sample_id]
+    rows["noise_scale"] = scales
+    rows["noise_sigma"] = [sensor.noise_sigma(x) for x in scales]
+    rows["sky_level"] = sensor.sky_level
+    rows["seed_spawn_key"] = [f"{int(i)},{condition_key(condition.name)}" for i in rows.sample_id]
+    return rows
 
 
 def claim_folder(folder: Path, spec: DatasetSpec) -> None:
@@ -184,14 +220,14 @@ def claim_folder(folder: Path, spec: DatasetSpec) -> None:
 
 def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, scheduler: str | None = None,
              chunk_size: int | None = None, progress: bool = True) -> GenerateResult:
-    """Render a spec's dataset into ``<out>/<name>-<version>``, resuming finished work.
+    """Make a spec's dataset in ``<out>/<name>-<version>``, resuming finished work.
 
     Parameters
     ----------
     spec : DatasetSpec
         From :func:`rsobench.spec.load_spec`.
     out : path
-        Parent folder of datasets.
+        Parent folder of datasets (and of the ``.cache`` of star frames and ePSFs).
     workers : int
         Worker processes of the LocalCluster; each keeps one Blender scene.
     scheduler : str, optional
@@ -199,7 +235,7 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     chunk_size : int, optional
         Frames per task (default: about 20 tasks per worker, at most 16 frames each).
     progress : bool
-        Show a progress bar.
+        Show progress bars.
     """
     start = time.perf_counter()
     if workers < 1:
@@ -210,44 +246,157 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     claim_folder(folder, spec)
     _remove_partial_files(folder)
     table = sample_table(spec, obs)
+    samples = table.drop_duplicates("sample_id")
+    manifest_path = folder / MANIFEST_FILE
+    missing = [p for p in (*samples.clean_path, *table.degraded_path) if not (folder / p).exists()]
+    if not missing and manifest_path.exists():
+        manifest = load_manifest(folder)
+        return GenerateResult(folder, len(samples), 0, len(samples), time.perf_counter() - start, manifest["counts"])
+
+    reused = reuse_renders(spec, folder, Path(out))
     threads = 0 if scheduler else max(1, cpu_count() // workers)
     config = scene_config(spec, obs, threads)
     todo = [(int(i), tuple(map(float, e))) for i, e, path in
-            zip(table.sample_id, table[["euler_x", "euler_y", "euler_z"]].to_numpy(), table.clean_path)
+            zip(samples.sample_id, samples[["euler_x", "euler_y", "euler_z"]].to_numpy(), samples.clean_path)
             if not (folder / path).exists()]
-    done_before = len(table) - len(todo)
-    manifest_path = folder / MANIFEST_FILE
-    if not todo and manifest_path.exists():
-        manifest = load_manifest(folder)
-        return GenerateResult(folder, len(table), 0, len(table), time.perf_counter() - start, manifest["counts"])
-
-    size = chunk_size or max(1, min(16, math.ceil(len(todo) / (20 * workers))))
+    done_before = len(samples) - len(todo)
+    psf_info = {c.name: ensure_psf(spec, c, folder, Path(out), progress) for c in spec.conditions}
+    size = chunk_size or max(1, min(16, math.ceil(len(samples) / (20 * workers))))
     with dask_client(workers, scheduler) as client:
         if todo:
             infos = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
                                description=f"render {spec.dataset_id}", unit="frame",
-                               total=len(table), initial=done_before, progress=progress)
+                               total=len(samples), initial=done_before, progress=progress)
             model = infos[0]
         else:
             model = client.submit(scene_info, config, pure=False).result()
+        for condition in spec.conditions:
+            ids = table.sample_id[table.condition == condition.name].tolist()
+            pending = [i for i in ids if not (folder / degraded_relpath(condition.name, i)).exists()]
+            if pending:
+                job = DegradeJob(str(folder), condition.name, condition.sensor, spec.seed, spec.resolution[::-1])
+                run_chunks(client, degrade_chunk, chunked(pending, 4 * size), job,
+                           description=f"degrade {condition.name}", unit="image",
+                           total=len(ids), initial=len(ids) - len(pending), progress=progress)
 
-    table["clean_sha256"] = [sha256_file(folder / p) for p in table.clean_path]
+    hashes = {p: sha256_file(folder / p) for p in (*samples.clean_path, *table.degraded_path)}
+    table["clean_sha256"] = table.clean_path.map(hashes)
+    table["degraded_sha256"] = table.degraded_path.map(hashes)
     write_parquet_atomic(folder / INDEX_FILE, table)
-    counts = {name: int((table.split == name).sum()) for name in ("train", "val", "test")}
-    counts["total"] = len(table)
-    manifest = build_manifest(spec, obs, table, model, folder, counts)
+    counts = {name: int((samples.split == name).sum()) for name in ("train", "val", "test")}
+    counts["total"] = len(samples)
+    manifest = build_manifest(spec, obs, table, model, psf_info, folder, counts)
     write_json_atomic(manifest_path, manifest)
-    return GenerateResult(folder, len(table), len(todo), done_before, time.perf_counter() - start, counts)
+    return GenerateResult(folder, len(samples), len(todo), done_before, time.perf_counter() - start, counts)
 
 
-def build_manifest(spec: DatasetSpec, obs: Observation, table: pd.DataFrame, model: dict,
+def reuse_renders(spec: DatasetSpec, folder: Path, out: Path) -> int:
+    """Link (or copy) clean renders from a finished dataset under ``out`` with the same renders.
+
+    Changing only the degradation, the splits or the metadata changes the spec's hash but
+    not its ``render_sha256``: the renders are then taken from the other dataset, each
+    checked against that dataset's manifest, instead of rendered again.
+    """
+    render_sha = spec.render_sha256()
+    reused = 0
+    for other in sorted(out.glob(f"*/{MANIFEST_FILE}")):
+        source = other.parent
+        if source == folder:
+            continue
+        try:
+            manifest = json.loads(other.read_text())
+        except ValueError:
+            continue
+        if manifest.get("render_sha256") != render_sha:
+            continue
+        for rel, sha in manifest["files"].items():
+            target = folder / rel
+            if not rel.startswith("clean/") or target.exists() or sha256_file(source / rel) != sha:
+                continue
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_name(target.name + ".tmp")
+            try:
+                os.link(source / rel, tmp)
+            except OSError:
+                shutil.copyfile(source / rel, tmp)
+            os.replace(tmp, target)
+            reused += 1
+    return reused
+
+
+def ensure_psf(spec: DatasetSpec, condition: ConditionSpec, folder: Path, out: Path, progress: bool) -> dict:
+    """Put a condition's ePSF (and preview) into the dataset folder; return its facts.
+
+    From ``psf_file`` when given (checked by :func:`rsobench.psf.read_psf_kernel`), else
+    built by Anderson's method from simulated star frames. Star frames and the built ePSF
+    are cached under ``<out>/.cache/epsf/<hash>`` so that datasets sharing a star-field
+    setting build it once.
+    """
+    target = folder / psf_relpath(condition.name)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if condition.psf_file is not None:
+        source = condition.psf_path(spec.base_dir)
+        read_psf_kernel(source)
+        if not target.exists():
+            _copy_atomic(source, target)
+        return {"source": "file", "file": condition.psf_file, **_psf_header(target)}
+    stars = spec.star_field(condition)
+    build = {"oversampling": condition.epsf_oversampling, "maxiters": condition.epsf_max_iters,
+             "kernel_px": condition.kernel_px}
+    key = canonical_sha256({"stars": spec.resolved_condition(condition)["stars"], "build": build})
+    cache = out / CACHE_DIR / "epsf" / key[:16]
+    cached_fits, cached_png = cache / "epsf.fits", cache / "epsf.png"
+    if not cached_fits.exists():
+        frames = simulate_star_frames(stars, cache / "frames", progress=progress)
+        result = build_epsf(frames, oversampling=build["oversampling"], kernel_px=build["kernel_px"],
+                            maxiters=build["maxiters"], progress=progress)
+        write_psf_fits(result, cached_png.with_suffix(".fits.tmp"), preview=cached_png)
+        os.replace(cached_png.with_suffix(".fits.tmp"), cached_fits)
+    for source, dest in ((cached_fits, target), (cached_png, folder / psf_relpath(condition.name, ".png"))):
+        if not dest.exists():
+            _copy_atomic(source, dest)
+    return {"source": "simulated star frames", "star_field_sha256": key, **_psf_header(target)}
+
+
+def _psf_header(path: Path) -> dict:
+    from astropy.io import fits
+
+    header = fits.getheader(path)
+    facts = {"kernel_px": int(header.get("NAXIS1", 0))}
+    for key, name in (("NSTARS", "n_stars"), ("OVERSAMP", "oversampling"), ("FWHMPX", "fwhm_px")):
+        if key in header:
+            facts[name] = header[key]
+    return facts
+
+
+def _copy_atomic(source: Path, target: Path) -> None:
+    tmp = target.with_name(target.name + ".tmp")
+    shutil.copyfile(source, tmp)
+    os.replace(tmp, target)
+
+
+def build_manifest(spec: DatasetSpec, obs: Observation, table: pd.DataFrame, model: dict, psf_info: dict,
                    folder: Path, counts: dict) -> dict:
     """The manifest of a finished dataset (see the module docstring)."""
-    groups = table.rotation_group.to_numpy()
-    splits = table.split.to_numpy()
-    files = {p: h for p, h in zip(table.clean_path, table.clean_sha256)}
-    for name in (SPEC_FILE, INDEX_FILE):
+    samples = table.drop_duplicates("sample_id")
+    groups = samples.rotation_group.to_numpy()
+    splits = samples.split.to_numpy()
+    files = {p: h for p, h in zip(samples.clean_path, samples.clean_sha256)}
+    files.update(zip(table.degraded_path, table.degraded_sha256))
+    extra = [SPEC_FILE, INDEX_FILE]
+    for c in spec.conditions:
+        extra += [p for p in (psf_relpath(c.name), psf_relpath(c.name, ".png")) if (folder / p).exists()]
+    for name in extra:
         files[name] = sha256_file(folder / name)
+    conditions = {}
+    for c in spec.conditions:
+        rows = table[table.condition == c.name]
+        conditions[c.name] = {
+            "psf": {"path": psf_relpath(c.name), **psf_info[c.name]},
+            "sensor": spec.resolved_condition(c)["sensor"],
+            "noise_scale_median": float(rows.noise_scale.median()),
+            "noise_sigma_median": float(rows.noise_sigma.median()),
+        }
     camera = camera_model(spec, obs)
     span_m = float(np.hypot(*sorted(model.get("bbox_size_m", [0, 0, 0]))[-2:]))
     return {
@@ -265,6 +414,7 @@ def build_manifest(spec: DatasetSpec, obs: Observation, table: pd.DataFrame, mod
         "camera": camera,
         "geometry": {**obs.to_dict(), "object_span_px": span_m / camera["metres_per_pixel_at_range"]},
         "model": model,
+        "conditions": conditions,
         "counts": counts,
         "duplicates": duplicate_statistics(groups),
         "splits": {"method": spec.splits.method,
@@ -320,7 +470,18 @@ def load_manifest(path: str | Path) -> dict:
     return json.loads((folder / MANIFEST_FILE).read_text())
 
 
-def load_index(path: str | Path) -> pd.DataFrame:
-    """The index of a finished dataset as a pandas DataFrame, one row per sample."""
+def load_index(path: str | Path, condition: str | None = None) -> pd.DataFrame:
+    """The index of a finished dataset as a pandas DataFrame.
+
+    One row per sample and degradation condition; with ``condition``, only that
+    condition's rows (one per sample).
+    """
     folder = _require_dataset(path)
-    return pq.read_table(folder / INDEX_FILE).to_pandas()
+    index = pq.read_table(folder / INDEX_FILE).to_pandas()
+    if condition is None:
+        return index
+    names = list(dict.fromkeys(index.condition))
+    if condition not in names:
+        from .errors import SpecError
+        raise SpecError("condition", condition, f"one of this dataset's conditions: {', '.join(names)}")
+    return index[index.condition == condition].reset_index(drop=True)

@@ -18,25 +18,12 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from .seeds import STREAM_ORIENTATIONS, STREAM_SPLITS, dataset_rng
 from .spec import OrientationSpec, SplitSpec
 
 SPLITS = ("train", "val", "test")
-# Dataset-level random streams; per-sample streams use spawn_key=(sample_index,) with
-# sample_index < 2**32, so these keys never collide with them.
-STREAM_ORIENTATIONS = 2**32 + 1
-STREAM_SPLITS = 2**32 + 2
 # Two rotations closer than this (quaternion chordal distance) are the same rotation.
 SAME_ROTATION_TOL = 1e-6
-
-
-def dataset_rng(root_seed: int, stream: int) -> np.random.Generator:
-    """Generator of one dataset-level random stream of the spec's root seed."""
-    return np.random.default_rng(np.random.SeedSequence(root_seed, spawn_key=(stream,)))
-
-
-def sample_rng(root_seed: int, sample_index: int) -> np.random.Generator:
-    """Generator of one sample: independent of sharding, worker count and order."""
-    return np.random.default_rng(np.random.SeedSequence(root_seed, spawn_key=(sample_index,)))
 
 
 def orientation_set(spec: OrientationSpec, root_seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -22,7 +22,9 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from .degrade import SensorModel
 from .errors import SpecError
+from .psf import StarFieldSpec
 
 SPEC_SCHEMA_VERSION = 1
 PROCEDURAL_ISS = "iss"
@@ -243,6 +245,57 @@ class SplitSpec:
         return {"train": self.train, "val": self.val, "test": self.test}
 
 
+# Star-field fields that come from [telescope], not from a condition's [stars] table.
+_TELESCOPE_STAR_FIELDS = ("aperture_m", "focal_length_m", "pixel_pitch_um")
+DEFAULT_CONDITION = "nominal"
+
+
+@dataclass(frozen=True)
+class ConditionSpec:
+    """One named degradation condition: its PSF, halo, bloom and sensor.
+
+    The PSF is the ePSF built (Anderson's method, photutils) from star frames simulated
+    with ``stars`` (the telescope's aperture, focal length and pixel pitch are filled in
+    from ``[telescope]``), or the kernel in ``psf_file``, an ePSF FITS as written by
+    ``rsobench psf build``.
+    """
+
+    name: str = DEFAULT_CONDITION
+    psf_file: str | None = None
+    epsf_oversampling: int = 2
+    epsf_max_iters: int = 10
+    kernel_px: int = 25
+    sensor: SensorModel = field(default_factory=SensorModel)
+    stars: StarFieldSpec = field(default_factory=StarFieldSpec)
+
+    def validate(self, base_dir: Path) -> None:
+        prefix = f"conditions.{self.name}"
+        _check(bool(_NAME_RE.match(self.name)), "conditions", self.name,
+               "condition names of lower-case letters, digits, '.', '_' and '-'")
+        _check(self.epsf_oversampling in (1, 2, 3, 4), f"{prefix}.epsf_oversampling", self.epsf_oversampling,
+               "1, 2, 3 or 4 (2 rebuilt a known PSF best here)")
+        _check(1 <= self.epsf_max_iters <= 100, f"{prefix}.epsf_max_iters", self.epsf_max_iters,
+               "an integer from 1 to 100")
+        _check(self.kernel_px % 2 == 1 and 3 <= self.kernel_px <= 101, f"{prefix}.kernel_px", self.kernel_px,
+               "an odd integer from 3 to 101")
+        self.sensor.validate(prefix)
+        if self.psf_file is not None:
+            path = self.psf_path(base_dir)
+            _check(path.is_file(), f"{prefix}.psf_file", self.psf_file, f"no such file: {path}")
+            return
+        try:
+            self.stars.validate()
+        except SpecError as exc:
+            raise SpecError(f"{prefix}.stars.{exc.field.removeprefix('psf.')}", exc.value, exc.allowed) from None
+
+    def psf_path(self, base_dir: Path) -> Path | None:
+        """Absolute path of ``psf_file`` (relative paths start at ``base_dir``)."""
+        if self.psf_file is None:
+            return None
+        path = Path(self.psf_file).expanduser()
+        return path if path.is_absolute() else (base_dir / path).resolve()
+
+
 @dataclass(frozen=True)
 class DatasetSpec:
     """A whole dataset spec. Build it with :func:`load_spec` or :func:`spec_from_dict`."""
@@ -258,6 +311,7 @@ class DatasetSpec:
     orbit: OrbitSpec = field(default_factory=OrbitSpec)
     render: RenderSpec = field(default_factory=RenderSpec)
     splits: SplitSpec = field(default_factory=SplitSpec)
+    conditions: tuple[ConditionSpec, ...] = (ConditionSpec(),)
     base_dir: Path = field(default=Path("."), compare=False, repr=False)
 
     @property
@@ -290,9 +344,34 @@ class DatasetSpec:
             value = getattr(self, f.name)
             data[f.name] = _plain(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value)
         data["render"]["resolution"] = list(self.resolution)
+        data["conditions"] = {c.name: self.resolved_condition(c) for c in self.conditions}
         if self.model_path is not None:
             data["object"]["model_sha256"] = sha256_file(self.model_path)
         return data
+
+    def star_field(self, condition: ConditionSpec) -> StarFieldSpec:
+        """A condition's star-field simulation with the telescope's optics filled in."""
+        return dataclasses.replace(condition.stars, aperture_m=self.telescope.aperture_m,
+                                   focal_length_m=self.telescope.focal_length_m,
+                                   pixel_pitch_um=self.telescope.pixel_pitch_um)
+
+    def resolved_condition(self, condition: ConditionSpec) -> dict:
+        """A condition as plain data; a ``psf_file`` enters by its sha256, stars by their values."""
+        data = _plain(dataclasses.asdict(condition))
+        data.pop("name")
+        if condition.psf_file is not None:
+            data["psf_sha256"] = sha256_file(condition.psf_path(self.base_dir))
+            data.pop("stars")
+        else:
+            data["stars"] = _plain(dataclasses.asdict(self.star_field(condition)))
+        return data
+
+    def condition(self, name: str) -> ConditionSpec:
+        """The condition of that name."""
+        for c in self.conditions:
+            if c.name == name:
+                return c
+        raise SpecError("--condition", name, f"one of {', '.join(c.name for c in self.conditions)}")
 
     def sha256(self) -> str:
         """sha256 of the canonical (sorted-key, compact) JSON of :meth:`resolved`."""
@@ -353,6 +432,7 @@ _SECTIONS = {
     "splits": SplitSpec,
 }
 _TOP_LEVEL = {"name": str, "version": str, "seed": int, "description": str}
+_CONDITION_KEYS = ("psf_file", "epsf_oversampling", "epsf_max_iters", "kernel_px")
 
 
 def load_spec(path: str | Path) -> DatasetSpec:
@@ -375,7 +455,7 @@ def load_spec(path: str | Path) -> DatasetSpec:
 
 def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
     """Build and validate a :class:`DatasetSpec` from parsed TOML data."""
-    allowed = sorted(set(_TOP_LEVEL) | set(_SECTIONS))
+    allowed = sorted(set(_TOP_LEVEL) | set(_SECTIONS) | {"conditions"})
     for key in data:
         _check(key in allowed, key, data[key], f"unknown key; allowed top-level keys: {', '.join(allowed)}")
     kwargs = {}
@@ -388,6 +468,7 @@ def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
         table = data.get(key, {})
         _check(isinstance(table, dict), key, table, "a TOML table")
         kwargs[key] = _build_section(cls, key, table)
+    kwargs["conditions"] = _build_conditions(data.get("conditions", {DEFAULT_CONDITION: {}}))
     spec = DatasetSpec(base_dir=base_dir, **kwargs)
     _check(bool(_NAME_RE.match(spec.name)), "name", spec.name,
            "lower-case letters, digits, '.', '_' and '-', starting with a letter or digit")
@@ -401,18 +482,56 @@ def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
     spec.orbit.validate()
     spec.render.validate(spec.telescope)
     spec.splits.validate()
+    for condition in spec.conditions:
+        condition.validate(base_dir)
     return spec
 
 
-def _build_section(cls, section: str, table: dict):
+def _build_conditions(tables) -> tuple[ConditionSpec, ...]:
+    _check(isinstance(tables, dict) and len(tables) > 0, "conditions", tables,
+           "one or more tables [conditions.<name>]")
+    sensor_keys = [f.name for f in dataclasses.fields(SensorModel)]
+    star_keys = [f.name for f in dataclasses.fields(StarFieldSpec) if f.name not in _TELESCOPE_STAR_FIELDS]
+    conditions = []
+    for name, table in tables.items():
+        prefix = f"conditions.{name}"
+        _check(isinstance(table, dict), prefix, table, "a TOML table")
+        table = dict(table)
+        stars = table.pop("stars", {})
+        _check(isinstance(stars, dict), f"{prefix}.stars", stars, "a TOML table")
+        allowed = [*_CONDITION_KEYS, *sensor_keys, "stars"]
+        for key in table:
+            _check(key in allowed, f"{prefix}.{key}", table[key],
+                   f"unknown key; allowed keys in [{prefix}]: {', '.join(allowed)}")
+        own = {k: v for k, v in table.items() if k in _CONDITION_KEYS}
+        sensor = {k: v for k, v in table.items() if k in sensor_keys}
+        for key in stars:
+            _check(key in star_keys, f"{prefix}.stars.{key}", stars[key],
+                   f"unknown key; allowed keys in [{prefix}.stars]: {', '.join(star_keys)}"
+                   + ("; the optics come from [telescope]" if key in _TELESCOPE_STAR_FIELDS else ""))
+        conditions.append(ConditionSpec(
+            name=name,
+            **_section_kwargs(ConditionSpec, prefix, own, only=_CONDITION_KEYS),
+            sensor=_build_section(SensorModel, prefix, sensor),
+            stars=_build_section(StarFieldSpec, f"{prefix}.stars", stars),
+        ))
+    return tuple(conditions)
+
+
+def _section_kwargs(cls, section: str, table: dict, only=None) -> dict:
+    """Type-checked constructor arguments of ``cls`` from a TOML table."""
     hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = list(only or (f.name for f in dataclasses.fields(cls)))
     kwargs = {}
     for key, value in table.items():
         field_name = f"{section}.{key}"
         _check(key in names, field_name, value, f"unknown key; allowed keys in [{section}]: {', '.join(names)}")
         kwargs[key] = _coerce(field_name, value, hints[key])
-    return cls(**kwargs)
+    return kwargs
+
+
+def _build_section(cls, section: str, table: dict):
+    return cls(**_section_kwargs(cls, section, table))
 
 
 def _coerce(field_name: str, value, hint):
@@ -426,8 +545,12 @@ def _coerce(field_name: str, value, hint):
         kind = args[0]
         if field_name == "orientations.steps" and isinstance(value, int) and not isinstance(value, bool):
             value = [value] * 3
-        _check(isinstance(value, list) and len(value) == len(args), field_name, value,
-               f"a list of {len(args)} {kind.__name__} values")
+        if args[-1] is Ellipsis:
+            _check(isinstance(value, list) and len(value) > 0, field_name, value,
+                   f"a non-empty list of {kind.__name__} values")
+        else:
+            _check(isinstance(value, list) and len(value) == len(args), field_name, value,
+                   f"a list of {len(args)} {kind.__name__} values")
         return tuple(_coerce(f"{field_name}[{i}]", v, kind) for i, v in enumerate(value))
     if hint is float:
         _check(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, value, "a number")

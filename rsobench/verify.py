@@ -45,9 +45,16 @@ def check_index(index, manifest: dict) -> list[str]:
     """Consistency of the index with itself and the manifest (labels, groups, splits)."""
     problems = []
     files = manifest["files"]
-    for rel, sha in zip(index.clean_path, index.clean_sha256):
-        if files.get(rel) != sha:
-            problems.append(f"index row for {rel}: sha256 differs from the manifest")
+    for column in ("clean", "degraded"):
+        for rel, sha in zip(index[f"{column}_path"], index[f"{column}_sha256"]):
+            if files.get(rel) != sha:
+                problems.append(f"index row for {rel}: sha256 differs from the manifest")
+    conditions = set(manifest["conditions"])
+    if set(index.condition) != conditions:
+        problems.append(f"index conditions {sorted(set(index.condition))} differ from the manifest's {sorted(conditions)}")
+    per_sample = index.groupby("sample_id").condition.agg(["nunique", "size"])
+    if not ((per_sample["nunique"] == len(conditions)) & (per_sample["size"] == len(conditions))).all():
+        problems.append("index: not exactly one row per sample and condition")
     rotation = index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)
     r_cam_world = np.array(manifest["camera_rotation_world"])
     expected = r_cam_world @ Rotation.from_euler("xyz", index[["euler_x", "euler_y", "euler_z"]].to_numpy()).as_matrix()
@@ -65,8 +72,9 @@ def check_index(index, manifest: dict) -> list[str]:
     if manifest["splits"]["method"] == "grouped":
         spread = index.groupby("rotation_group").split.nunique()
         problems += [f"rotation_group {g}: in several splits of a grouped split" for g in spread.index[spread > 1]]
-    counts = {name: int((index.split == name).sum()) for name in ("train", "val", "test")}
-    counts["total"] = len(index)
+    samples = index.drop_duplicates("sample_id")
+    counts = {name: int((samples.split == name).sum()) for name in ("train", "val", "test")}
+    counts["total"] = len(samples)
     if counts != manifest["counts"]:
         problems.append(f"split counts {counts} differ from the manifest's {manifest['counts']}")
     return problems
@@ -94,6 +102,9 @@ def dataset_card(path: str | Path) -> str:
         f"  geometry     {geo['time_utc']}: range {geo['range_m'] / 1e3:.1f} km, elevation "
         f"{geo['elevation_deg']:.1f} deg, sun phase angle {geo['phase_angle_deg']:.1f} deg, "
         f"object ~{geo['object_span_px']:.0f} px across",
+        *(f"  condition    {name}: ePSF FWHM {c['psf'].get('fwhm_px', float('nan')):.2f} px "
+          f"({c['psf'].get('n_stars', '?')} stars, {c['psf']['source']}), median noise sigma "
+          f"{c['noise_sigma_median']:.2e}" for name, c in m["conditions"].items()),
         f"  files        {len(m['files'])} listed, {size / 1e6:.1f} MB on disk",
     ]
     return "\n".join(line for line in lines if line.strip())

@@ -28,8 +28,10 @@ REQUIRED_COLUMNS = ["sample_id", "split", "rotation_group", "euler_x", "euler_y"
 
 
 def test_index_columns_and_counts(tiny_dataset, tiny_spec):
-    index = load_index(tiny_dataset)
-    assert isinstance(index, pd.DataFrame)
+    everything = load_index(tiny_dataset)
+    assert isinstance(everything, pd.DataFrame)
+    assert len(everything) == 32 * 2          # one row per sample and condition
+    index = load_index(tiny_dataset, "nominal")
     assert set(REQUIRED_COLUMNS) <= set(index.columns)
     assert len(index) == tiny_spec.orientations.size == 32
     manifest = load_manifest(tiny_dataset)
@@ -39,7 +41,7 @@ def test_index_columns_and_counts(tiny_dataset, tiny_spec):
 
 
 def test_labels_against_independent_computation(tiny_dataset):
-    index = load_index(tiny_dataset)
+    index = load_index(tiny_dataset, "nominal")
     manifest = load_manifest(tiny_dataset)
     # the grid, rebuilt by hand: x, y in 90 deg steps, z in 180 deg steps, x slowest
     ex, ey, ez = np.meshgrid(np.arange(4) * np.pi / 2, np.arange(4) * np.pi / 2, np.arange(2) * np.pi, indexing="ij")
@@ -65,7 +67,7 @@ def test_labels_against_independent_computation(tiny_dataset):
 
 
 def test_rotation_groups_and_grouped_split(tiny_dataset):
-    index = load_index(tiny_dataset)
+    index = load_index(tiny_dataset, "nominal")
     R = index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)
     same = np.abs(R[:, None] - R[None]).max(axis=(2, 3)) < 1e-9
     groups = index.rotation_group.to_numpy()
@@ -78,7 +80,7 @@ def test_rotation_groups_and_grouped_split(tiny_dataset):
 
 
 def test_renders_are_real_and_groups_look_alike(tiny_dataset):
-    index = load_index(tiny_dataset)
+    index = load_index(tiny_dataset, "nominal")
     images = {row.sample_id: read_exr(tiny_dataset / row.clean_path) for row in index.itertuples()}
     first = images[0]
     assert first.shape == (135, 240) and first.dtype == np.float32
@@ -103,8 +105,8 @@ def test_same_spec_twice_gives_identical_dataset(tiny_dataset, tiny_spec, tmp_pa
 
 def test_resume_renders_only_missing_frames(tiny_copy, tiny_spec, tiny_dataset):
     original = load_manifest(tiny_dataset)["files"]
-    index = load_index(tiny_copy)
-    for rel in index.clean_path[:5]:
+    index = load_index(tiny_copy, "nominal")
+    for rel in (*index.clean_path[:5], *index.degraded_path[3:8]):
         (tiny_copy / rel).unlink()
     (tiny_copy / "manifest.json").unlink()
     (tiny_copy / "index.parquet").unlink()
@@ -219,15 +221,21 @@ def test_python_api_and_torch_dataset(tiny_dataset):
 
     assert rsobench.load_index is load_index
     counts = duckdb.sql(f"select split, count(*) n from '{tiny_dataset / 'index.parquet'}' group by split").df()
-    assert counts.n.sum() == 32
+    assert counts.n.sum() == 64     # 32 samples x 2 conditions
     train = RSODataset(tiny_dataset, split="train")
-    assert len(train) == (load_index(tiny_dataset).split == "train").sum()
+    assert len(train) == (load_index(tiny_dataset, "nominal").split == "train").sum()
     image, target = train[0]
     assert image.shape == (1, 135, 240) and image.dtype == torch.float32
     assert target["R"].shape == (3, 3) and target["q"].shape == (4,)
-    row = load_index(tiny_dataset).set_index("sample_id").loc[target["sample_id"]]
+    row = load_index(tiny_dataset, "nominal").set_index("sample_id").loc[target["sample_id"]]
     np.testing.assert_allclose(image[0].numpy(), read_exr(tiny_dataset / row.clean_path))
     lazy = RSODataset(tiny_dataset, split="test", preload=False)
     assert torch.equal(lazy[1][0], RSODataset(tiny_dataset, split="test")[1][0])
     with pytest.raises(Exception, match="split"):
         RSODataset(tiny_dataset, split="holdout")
+    pairs = RSODataset(tiny_dataset, split="val", image="degraded_path", condition="poor-seeing", pair=True)
+    degraded, clean, target = pairs[0]
+    assert degraded.shape == clean.shape == (1, 135, 240)
+    assert not torch.equal(degraded, clean) and target["noise_sigma"] > 0
+    with pytest.raises(Exception, match="condition"):
+        RSODataset(tiny_dataset, condition="cloudy")

@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from rsobench.orientations import (assign_splits, canonical_quaternions, duplicate_statistics, orientation_set,
-                                   rotation_groups, sample_rng, split_leakage)
+                                   rotation_groups, split_leakage)
+from rsobench.seeds import condition_rng, sample_rng
 from rsobench.spec import OrientationSpec, SplitSpec
 
 
@@ -88,3 +89,10 @@ def test_sample_rng_independent_of_order():
     a = [sample_rng(11, i).random() for i in range(5)]
     b = [sample_rng(11, i).random() for i in reversed(range(5))][::-1]
     assert a == b and len(set(a)) == 5
+
+
+def test_condition_streams_differ_and_are_stable():
+    a = condition_rng(11, 3, "nominal").random()
+    assert a == condition_rng(11, 3, "nominal").random()
+    assert a != condition_rng(11, 3, "poor-seeing").random()
+    assert a != sample_rng(11, 3).random()

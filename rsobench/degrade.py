@@ -1,0 +1,207 @@
+"""Optical and sensor degradation: what a ground-based telescope records of a clean render.
+
+Per image, on the photometric scale (1.0 = sensor full scale = ``full_well_e`` electrons):
+
+1. blur by the effective PSF and a wide, low-level halo in one FFT convolution with the
+   kernel ``(1 - h) * psf + h * (psf * moffat)`` (zero boundary, padded by the kernel
+   radius; the kernel sums to 1, so flux is conserved away from the frame edges);
+2. bloom: the part of the signal above ``bloom_threshold`` spreads into the
+   neighbourhood (a Gaussian of ``bloom_sigma_px``), conserving flux;
+3. sensor: sky background, Poisson shot noise and Gaussian read noise in electrons,
+   both scaled by a per-image ``noise_scale`` drawn log-uniformly from the condition's
+   range (the paper's "more noise than observed"), conversion to whole ADU by the gain,
+   bias removed, back to the photometric scale, clipped to [0, 1].
+
+The kernel FFT is computed once per condition; images are processed in batches. Each
+image's random numbers come only from its own generator (see
+:func:`rsobench.orientations.sample_rng`), so results do not depend on workers or order.
+
+References
+----------
+Moffat, A. F. J. (1969), A&A 3, 455: the halo profile.
+Janesick, J. R. (2001), Scientific Charge-Coupled Devices, SPIE: shot and read noise,
+full well and blooming.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft
+from scipy.ndimage import gaussian_filter
+
+from .errors import SpecError
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Halo, bloom and sensor parameters of one degradation condition.
+
+    Attributes
+    ----------
+    halo_fraction : float
+        Share of the flux scattered into the wide halo (0 disables it).
+    halo_fwhm_px, halo_beta : float
+        FWHM and power index of the Moffat halo.
+    bloom_threshold : float
+        Level on the photometric scale above which charge spreads (bloom).
+    bloom_sigma_px : float
+        Gaussian width of the spread.
+    sky_e, read_noise_e, gain_e_per_adu, full_well_e : float
+        Sky background per pixel per exposure, read noise, gain, and the electrons that
+        make 1.0 on the photometric scale.
+    noise_scale : (float, float)
+        Range of the per-image factor on the noise standard deviation (log-uniform).
+    """
+
+    halo_fraction: float = 0.02
+    halo_fwhm_px: float = 12.0
+    halo_beta: float = 2.0
+    bloom_threshold: float = 0.8
+    bloom_sigma_px: float = 1.5
+    sky_e: float = 200.0
+    read_noise_e: float = 5.0
+    gain_e_per_adu: float = 1.5
+    full_well_e: float = 60000.0
+    noise_scale: tuple[float, float] = (1.0, 3.0)
+
+    def validate(self, section: str) -> None:
+        """Raise SpecError naming ``section.<field>`` for a value that is not allowed."""
+        def check(ok, name, allowed):
+            if not ok:
+                raise SpecError(f"{section}.{name}", getattr(self, name), allowed)
+        check(0 <= self.halo_fraction < 1, "halo_fraction", "a fraction from 0 to below 1")
+        check(0 < self.halo_fwhm_px <= 200, "halo_fwhm_px", "pixels, above 0 and at most 200")
+        check(1 < self.halo_beta <= 20, "halo_beta", "a Moffat index above 1 and at most 20")
+        check(0 < self.bloom_threshold <= 10, "bloom_threshold", "above 0 and at most 10 (photometric scale)")
+        check(0 <= self.bloom_sigma_px <= 50, "bloom_sigma_px", "pixels from 0 to 50")
+        check(self.sky_e >= 0, "sky_e", "electrons, at least 0")
+        check(self.read_noise_e >= 0, "read_noise_e", "electrons, at least 0")
+        check(self.gain_e_per_adu > 0, "gain_e_per_adu", "electrons per ADU, above 0")
+        check(self.full_well_e >= 100, "full_well_e", "electrons, at least 100")
+        low, high = self.noise_scale
+        check(0 < low <= high <= 100, "noise_scale", "[low, high] with 0 < low <= high <= 100")
+
+    @property
+    def sky_level(self) -> float:
+        """The sky background on the photometric scale."""
+        return self.sky_e / self.full_well_e
+
+    def noise_sigma(self, noise_scale: float) -> float:
+        """Per-pixel noise standard deviation on the photometric scale at sky level.
+
+        Shot noise of the sky and read noise scaled by ``noise_scale``, plus the ADU
+        quantisation (gain^2 / 12), as a deconvolution's discrepancy principle needs it.
+        """
+        var_e = noise_scale**2 * (self.sky_e + self.read_noise_e**2) + self.gain_e_per_adu**2 / 12
+        return float(np.sqrt(var_e) / self.full_well_e)
+
+
+def moffat_kernel(fwhm_px: float, beta: float, radius_px: int) -> np.ndarray:
+    """A normalised, centred Moffat profile on a (2r+1)^2 grid (Moffat 1969)."""
+    alpha = fwhm_px / (2 * np.sqrt(2 ** (1 / beta) - 1))
+    y, x = np.mgrid[-radius_px:radius_px + 1, -radius_px:radius_px + 1]
+    profile = (1 + (x**2 + y**2) / alpha**2) ** (-beta)
+    return profile / profile.sum()
+
+
+def effective_kernel(psf: np.ndarray, sensor: SensorModel) -> np.ndarray:
+    """PSF and halo as one odd, centred kernel that sums to 1."""
+    if sensor.halo_fraction == 0:
+        return psf / psf.sum()
+    radius = max(psf.shape[0] // 2, int(np.ceil(3 * sensor.halo_fwhm_px)))
+    halo = moffat_kernel(sensor.halo_fwhm_px, sensor.halo_beta, radius)
+    pad = radius - psf.shape[0] // 2
+    core = np.pad(psf, pad)
+    halo_psf = Blur(halo, core.shape)(core)
+    kernel = (1 - sensor.halo_fraction) * core + sensor.halo_fraction * halo_psf
+    kernel = np.clip(kernel, 0, None)
+    return kernel / kernel.sum()
+
+
+class Blur:
+    """FFT convolution of (N, H, W) batches with one fixed kernel, zero boundary.
+
+    The frame is padded by the kernel radius (enough for a zero boundary) to a fast FFT
+    size; the kernel's transform is computed once.
+    """
+
+    def __init__(self, kernel: np.ndarray, image_shape: tuple[int, int]):
+        check_kernel(kernel, "kernel")
+        self.kernel = kernel
+        self.image_shape = image_shape
+        self.radius = (kernel.shape[0] // 2, kernel.shape[1] // 2)
+        self.fft_shape = tuple(scipy.fft.next_fast_len(n + k - 1, real=True)
+                               for n, k in zip(image_shape, kernel.shape))
+        self.kernel_fft = scipy.fft.rfft2(kernel, self.fft_shape)
+
+    def __call__(self, images: np.ndarray) -> np.ndarray:
+        h, w = self.image_shape
+        spectrum = scipy.fft.rfft2(images, self.fft_shape, axes=(-2, -1)) * self.kernel_fft
+        full = scipy.fft.irfft2(spectrum, self.fft_shape, axes=(-2, -1))
+        r0, r1 = self.radius
+        return full[..., r0:r0 + h, r1:r1 + w]
+
+
+def check_kernel(kernel: np.ndarray, field: str) -> None:
+    """A PSF kernel must be 2-D, odd-sized, finite, non-negative and sum to 1."""
+    kernel = np.asarray(kernel)
+    if kernel.ndim != 2 or kernel.shape[0] % 2 == 0 or kernel.shape[1] % 2 == 0:
+        raise SpecError(field, f"shape {kernel.shape}", "a 2-D kernel of odd size")
+    if not np.all(np.isfinite(kernel)) or kernel.min() < 0:
+        raise SpecError(field, f"min {np.nanmin(kernel):.3g}", "finite, non-negative values")
+    if abs(kernel.sum() - 1) > 1e-6:
+        raise SpecError(field, f"sum {kernel.sum():.6g}", "a kernel that sums to 1")
+
+
+def bloom(signal: np.ndarray, threshold: float, sigma_px: float) -> np.ndarray:
+    """Spread the signal above ``threshold`` by a Gaussian, conserving flux (per image)."""
+    excess = np.clip(signal - threshold, 0, None)
+    if sigma_px == 0 or not excess.any():
+        return signal
+    spread = gaussian_filter(excess, sigma=(0, sigma_px, sigma_px) if signal.ndim == 3 else sigma_px,
+                             mode="constant")
+    return signal - excess + spread
+
+
+def sensor_readout(signal: np.ndarray, sensor: SensorModel, noise_scale: float,
+                   rng: np.random.Generator) -> np.ndarray:
+    """One image's sensor read-out: sky, scaled shot and read noise, ADU, clip to [0, 1].
+
+    ``signal`` is (H, W) on the photometric scale; the result keeps the sky background
+    (what the sensor reads with the bias removed).
+    """
+    mean_e = np.clip(signal, 0, None) * sensor.full_well_e + sensor.sky_e
+    shot = rng.poisson(mean_e) - mean_e
+    read = rng.normal(0.0, sensor.read_noise_e, size=signal.shape)
+    electrons = mean_e + noise_scale * (shot + read)
+    adu = np.round(electrons / sensor.gain_e_per_adu)
+    return np.clip(adu * (sensor.gain_e_per_adu / sensor.full_well_e), 0.0, 1.0).astype(np.float32)
+
+
+def draw_noise_scale(sensor: SensorModel, rng: np.random.Generator) -> float:
+    """The per-image noise factor, log-uniform in the condition's range."""
+    low, high = sensor.noise_scale
+    return float(np.exp(rng.uniform(np.log(low), np.log(high)))) if high > low else float(low)
+
+
+def degrade_batch(clean: np.ndarray, blur: Blur, sensor: SensorModel,
+                  rngs: list[np.random.Generator]) -> tuple[np.ndarray, list[dict]]:
+    """Degrade a batch of clean images, one generator per image.
+
+    Returns
+    -------
+    degraded : (N, H, W) float32
+    params : list of dict
+        Per image: ``noise_scale``, ``noise_sigma`` and ``sky_level`` (photometric scale).
+    """
+    signal = bloom(blur(np.asarray(clean, dtype=np.float64)), sensor.bloom_threshold, sensor.bloom_sigma_px)
+    out = np.empty(signal.shape, dtype=np.float32)
+    params = []
+    for k, rng in enumerate(rngs):
+        scale = draw_noise_scale(sensor, rng)
+        out[k] = sensor_readout(signal[k], sensor, scale, rng)
+        params.append({"noise_scale": scale, "noise_sigma": sensor.noise_sigma(scale),
+                       "sky_level": sensor.sky_level})
+    return out, params

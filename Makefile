@@ -23,6 +23,8 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_generate.py
+	$(BIN)/python benchmarks/bench_degrade.py
+	$(BIN)/python benchmarks/bench_psf.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -239,3 +239,21 @@ def test_python_api_and_torch_dataset(tiny_dataset):
     assert not torch.equal(degraded, clean) and target["noise_sigma"] > 0
     with pytest.raises(Exception, match="condition"):
         RSODataset(tiny_dataset, condition="cloudy")
+
+
+def test_cli_preview_and_psf_commands(tiny_dataset, tmp_path):
+    preview = _cli("preview", str(tiny_dataset), "--out", str(tmp_path / "p.png"), "--count", "3")
+    assert preview.returncode == 0 and (tmp_path / "p.png").stat().st_size > 1000
+    spec = tmp_path / "stars.toml"
+    spec.write_text((DATASETS / "iss-tiny.toml").read_text().replace("frames = 3", "frames = 1"))
+    sim = _cli("psf", "simulate", "--spec", str(spec), "--out", str(tmp_path / "frames"), "--no-progress")
+    assert sim.returncode == 0, sim.stderr
+    frames = sorted(str(p) for p in (tmp_path / "frames").glob("*.fits"))
+    assert len(frames) == 1
+    build = _cli("psf", "build", *frames, "--out", str(tmp_path / "epsf.fits"), "--max-iters", "3", "--no-progress")
+    assert build.returncode == 0, build.stderr
+    assert (tmp_path / "epsf.fits").is_file() and (tmp_path / "epsf.png").is_file()
+    from rsobench.psf import read_psf_kernel
+    assert read_psf_kernel(tmp_path / "epsf.fits").shape == (25, 25)
+    bad = _cli("psf", "build", str(tmp_path / "p.png"), "--out", str(tmp_path / "x.fits"), "--no-progress")
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr and bad.stderr.count("\n") == 1

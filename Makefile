@@ -15,8 +15,13 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $(STAMP)
 
+DEMO_DATASET := data/iss-small-1.0.0
+BASELINES := none arnoldi-tikhonov hgmres gk-tikhonov
+
 demo: $(STAMP)
 	$(BIN)/rsobench generate --out data
+	for method in $(BASELINES); do $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
+	$(BIN)/rsobench leaderboard --results results --out results/leaderboard
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -98,6 +98,51 @@ def _psf_build(args) -> int:
     return 0
 
 
+def parse_params(items: list[str]) -> dict:
+    """``key=value`` pairs; values are read as TOML (numbers, booleans, strings, lists)."""
+    import tomllib
+
+    params = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise SpecError("--param", item, "key=value, e.g. iterations=10")
+        try:
+            params[key.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError:
+            params[key.strip()] = value
+    return params
+
+
+def _evaluate(args) -> int:
+    from .evaluate import evaluate
+
+    result = evaluate(args.method, args.dataset, split=args.split, condition=args.condition,
+                      params=parse_params(args.param), out=args.out, batch_size=args.batch_size,
+                      progress=not args.no_progress)
+    r = result.record
+    m = r["metrics"]
+    print(f"{r['method']['label']} on {r['dataset']['dataset_id']} ({r['condition']}, {r['split']}, "
+          f"{r['samples']} images): MSE {m['mse']['mean']:.3e}, PSNR {m['psnr']['mean']:.2f} dB, "
+          f"SSIM {m['ssim']['mean']:.4f}; footprint MSE {m['mse_footprint']['mean']:.3e}, "
+          f"SSIM {m['ssim_footprint']['mean']:.4f}; {1e3 * r['seconds_per_image']:.1f} ms/image")
+    if r.get("discrepancy_not_met"):
+        print(f"  discrepancy principle not met for {r['discrepancy_not_met']} images (see the per-sample results)")
+    print(f"record: {result.record_path}")
+    return 0
+
+
+def _leaderboard(args) -> int:
+    from .leaderboard import build_leaderboard
+
+    text = build_leaderboard(args.results, args.out)
+    if not text:
+        raise SpecError("--results", args.results, "a folder holding records written by rsobench evaluate")
+    print(text)
+    print(f"tables and plots in {args.out}")
+    return 0
+
+
 def _info(args) -> int:
     from .verify import dataset_card
 
@@ -135,6 +180,27 @@ def build_parser() -> argparse.ArgumentParser:
     info = sub.add_parser("info", formatter_class=fmt, help="print a short dataset card")
     info.add_argument("path", help="dataset folder")
     info.set_defaults(run=_info)
+
+    ev = sub.add_parser("evaluate", formatter_class=fmt, help="score a recovery method on a dataset split",
+                        description="Restore a split's degraded images with a method, score them against "
+                                    "the clean images, write per-sample results and a record.")
+    ev.add_argument("method", help="none, arnoldi-tikhonov, hgmres, gk-tikhonov, a registered name, or module:Class")
+    ev.add_argument("--dataset", required=True, help="dataset folder")
+    ev.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to score")
+    ev.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")
+    ev.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="method parameter over the baseline's defaults (repeatable), e.g. iterations=10")
+    ev.add_argument("--out", default="results", help="results folder")
+    ev.add_argument("--batch-size", type=int, default=8, help="images per restore call")
+    ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    ev.set_defaults(run=_evaluate)
+
+    lb = sub.add_parser("leaderboard", formatter_class=fmt, help="tables and plots from evaluation records",
+                        description="Write Markdown, CSV and LaTeX tables, box plots and best/worst "
+                                    "examples from the records under --results.")
+    lb.add_argument("--results", default="results", help="folder of records written by evaluate")
+    lb.add_argument("--out", default="leaderboard", help="folder for tables, plots and copied records")
+    lb.set_defaults(run=_leaderboard)
 
     pre = sub.add_parser("preview", formatter_class=fmt, help="write a PNG grid of clean and degraded pairs")
     pre.add_argument("path", help="dataset folder")

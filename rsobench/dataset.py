@@ -47,7 +47,8 @@ from .orientations import (assign_splits, canonical_quaternions, duplicate_stati
 from .psf import build_epsf, read_psf_kernel, simulate_star_frames, write_psf_fits
 from .scene import R_CAM_WORLD, SceneConfig
 from .seeds import condition_key, condition_rng
-from .spec import ConditionSpec, DatasetSpec, canonical_sha256, parse_utc, sha256_file
+from .files import atomic_write, sha256_file
+from .spec import ConditionSpec, DatasetSpec, canonical_sha256, parse_utc
 from .tasks import DegradeJob, clean_relpath, degrade_chunk, degraded_relpath, psf_relpath, render_chunk, scene_info
 
 MANIFEST_SCHEMA_VERSION = 1
@@ -313,13 +314,7 @@ def reuse_renders(spec: DatasetSpec, folder: Path, out: Path) -> int:
             target = folder / rel
             if not rel.startswith("clean/") or target.exists() or sha256_file(source / rel) != sha:
                 continue
-            target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_name(target.name + ".tmp")
-            try:
-                os.link(source / rel, tmp)
-            except OSError:
-                shutil.copyfile(source / rel, tmp)
-            os.replace(tmp, target)
+            atomic_write(target, lambda tmp, src=source / rel: _link_or_copy(src, tmp))
             reused += 1
     return reused
 
@@ -350,12 +345,18 @@ def ensure_psf(spec: DatasetSpec, condition: ConditionSpec, folder: Path, out: P
         frames = simulate_star_frames(stars, cache / "frames", progress=progress)
         result = build_epsf(frames, oversampling=build["oversampling"], kernel_px=build["kernel_px"],
                             maxiters=build["maxiters"], progress=progress)
-        write_psf_fits(result, cached_png.with_suffix(".fits.tmp"), preview=cached_png)
-        os.replace(cached_png.with_suffix(".fits.tmp"), cached_fits)
+        write_psf_fits(result, cached_fits, preview=cached_png)
     for source, dest in ((cached_fits, target), (cached_png, folder / psf_relpath(condition.name, ".png"))):
         if not dest.exists():
             _copy_atomic(source, dest)
     return {"source": "simulated star frames", "star_field_sha256": key, **_psf_header(target)}
+
+
+def _link_or_copy(source: Path, target: Path) -> None:
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
 
 
 def _psf_header(path: Path) -> dict:
@@ -370,9 +371,7 @@ def _psf_header(path: Path) -> dict:
 
 
 def _copy_atomic(source: Path, target: Path) -> None:
-    tmp = target.with_name(target.name + ".tmp")
-    shutil.copyfile(source, tmp)
-    os.replace(tmp, target)
+    atomic_write(target, lambda tmp: shutil.copyfile(source, tmp))
 
 
 def build_manifest(spec: DatasetSpec, obs: Observation, table: pd.DataFrame, model: dict, psf_info: dict,
@@ -442,16 +441,13 @@ def _remove_partial_files(folder: Path) -> None:
 
 def write_json_atomic(path: Path, data: dict) -> None:
     """Write JSON under a temporary name, then rename it into place."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: tmp.write_text(json.dumps(data, indent=2) + "\n"))
 
 
 def write_parquet_atomic(path: Path, frame: pd.DataFrame) -> None:
     """Write a DataFrame as Parquet under a temporary name, then rename it into place."""
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(pa.Table.from_pandas(frame, preserve_index=False), tmp, compression="zstd")
-    os.replace(tmp, path)
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd"))
 
 
 def _require_dataset(path: str | Path) -> Path:

@@ -6,11 +6,12 @@ photometric scale (1.0 = sensor full scale), ZIP-compressed (lossless), top row 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import OpenEXR
+
+from .files import atomic_write
 
 CHANNEL = "Y"
 
@@ -25,11 +26,8 @@ def write_exr(path: str | Path, image: np.ndarray) -> None:
     if data.ndim != 2:
         raise ValueError(f"image must be 2-D (H, W), got shape {data.shape}")
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    tmp = path.with_name(path.name + ".tmp")
-    path.parent.mkdir(parents=True, exist_ok=True)
     with OpenEXR.File(header, {CHANNEL: data}) as exr:
-        exr.write(str(tmp))
-    os.replace(tmp, path)
+        atomic_write(path, lambda tmp: exr.write(str(tmp)))
 
 
 def read_exr(path: str | Path) -> np.ndarray:

@@ -35,7 +35,6 @@ References
 
 from __future__ import annotations
 
-import hashlib
 import math
 import os
 import warnings
@@ -53,6 +52,7 @@ from scipy.spatial import cKDTree
 
 from . import __version__
 from .errors import SpecError
+from .files import atomic_write, sha256_file
 
 __all__ = [
     "EPSFResult",
@@ -803,17 +803,6 @@ def _render_frame(spec: StarFieldSpec, index: int, bank: np.ndarray, transfer: n
     return adu.astype(np.float32), table
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Call ``write(tmp_path)``, then rename the temporary file onto ``path``."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def simulate_star_frames(spec: StarFieldSpec, out_dir: Path, progress: bool = False) -> list[Path]:
     """Simulate star frames and write them as FITS files ``stars-0000.fits``, ...
 
@@ -865,7 +854,7 @@ def simulate_star_frames(spec: StarFieldSpec, out_dir: Path, progress: bool = Fa
         path = out_dir / f"stars-{index:04d}.fits"
         hdus = fits.HDUList([fits.PrimaryHDU(data, _frame_header(spec, index, sampling)),
                              fits.BinTableHDU(table, name="STARS")])
-        _atomic_write(path, lambda tmp: hdus.writeto(tmp))
+        atomic_write(path, lambda tmp: hdus.writeto(tmp))
         paths.append(path)
     return paths
 
@@ -905,14 +894,6 @@ class EPSFResult:
     fwhm_px: float
     source_sha256: list[str]
     stars: np.ndarray
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _read_image(path: Path, field: str):
@@ -1101,7 +1082,7 @@ def build_epsf(frames: Sequence[Path], oversampling: int = 2, cutout_px: int = 2
         bad = int(np.count_nonzero(~np.isfinite(data)))
         _check(bad == 0, "frames", str(path),
                f"finite pixel values (it has {bad} NaN/inf pixels; mask or interpolate them)")
-        hashes.append(_sha256(path))
+        hashes.append(sha256_file(path))
         background, rms = _background(data)
         data_sub = data - background
         sources = _detect(data_sub, rms)
@@ -1203,7 +1184,7 @@ def _write_preview(result: EPSFResult, path: Path) -> None:
                  f"kernel FWHM {result.fwhm_px:.2f} px (log stretch)")
     ax.set_xlabel("x (oversampled px)")
     ax.set_ylabel("y (oversampled px)")
-    _atomic_write(Path(path), lambda tmp: fig.savefig(tmp, format="png", dpi=100))
+    atomic_write(Path(path), lambda tmp: fig.savefig(tmp, format="png", dpi=100))
 
 
 def write_psf_fits(result: EPSFResult, path: Path, preview: Path | None = None) -> None:
@@ -1231,7 +1212,7 @@ def write_psf_fits(result: EPSFResult, path: Path, preview: Path | None = None) 
         header[f"SRC{k:04d}"] = digest  # sha256 of source frame k (no room for a comment)
     hdus = fits.HDUList([fits.PrimaryHDU(result.kernel.astype(np.float64), header),
                          fits.ImageHDU(result.epsf.astype(np.float64), name="EPSF")])
-    _atomic_write(Path(path), lambda tmp: hdus.writeto(tmp))
+    atomic_write(Path(path), lambda tmp: hdus.writeto(tmp))
     if preview is not None:
         _write_preview(result, preview)
 

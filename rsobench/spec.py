@@ -24,6 +24,7 @@ from pathlib import Path
 
 from .degrade import SensorModel
 from .errors import SpecError
+from .files import sha256_file
 from .psf import StarFieldSpec
 
 SPEC_SCHEMA_VERSION = 1
@@ -390,15 +391,6 @@ def canonical_sha256(data: object) -> str:
     """sha256 hex digest of sorted-key compact JSON."""
     text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
-    """sha256 hex digest of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
 
 
 def parse_utc(text: str, field_name: str) -> datetime:

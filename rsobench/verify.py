@@ -8,7 +8,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from .dataset import INDEX_FILE, MANIFEST_FILE, ROTATION_COLUMNS, load_index, load_manifest
-from .spec import sha256_file
+from .files import sha256_file
 
 LABEL_TOL = 1e-9
 

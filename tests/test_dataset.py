@@ -178,7 +178,7 @@ def test_verify_catches_changed_missing_and_unlisted_files(tiny_copy):
 def test_verify_catches_inconsistent_labels(tiny_copy):
     import pyarrow.parquet as pq
     from rsobench.dataset import write_json_atomic, write_parquet_atomic
-    from rsobench.spec import sha256_file
+    from rsobench.files import sha256_file
 
     index = load_index(tiny_copy)
     index.loc[2, "r00"] += 0.1

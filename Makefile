@@ -30,6 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_generate.py
 	$(BIN)/python benchmarks/bench_degrade.py
 	$(BIN)/python benchmarks/bench_psf.py
+	$(BIN)/python benchmarks/bench_deconvolution.py
 
 clean-venv:
 	rm -rf $(VENV)

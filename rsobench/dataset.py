@@ -41,6 +41,7 @@ from . import __version__
 from .cluster import chunked, cpu_count, dask_client, run_chunks
 from .degrade import draw_noise_scale
 from .errors import DatasetError, GeometryError
+from .exr import read_exr
 from .geometry import Observation, Observer, find_best_pass, observe, parse_tle, pixel_scale_arcsec
 from .orientations import (assign_splits, canonical_quaternions, duplicate_statistics, orientation_set,
                            rotation_groups, split_leakage)
@@ -193,7 +194,7 @@ def _condition_columns(spec: DatasetSpec, condition: ConditionSpec, samples: pd.
     rows["condition"] = condition.name
     rows["degraded_path"] = [degraded_relpath(condition.name, int(i)) for i in rows.sample_id]
     rows["noise_scale"] = scales
-    rows["noise_sigma"] = [sensor.noise_sigma(x) for x in scales]
+    rows["noise_sigma_sky"] = [sensor.noise_sigma(x) for x in scales]
     rows["sky_level"] = sensor.sky_level
     rows["seed_spawn_key"] = [f"{int(i)},{condition_key(condition.name)}" for i in rows.sample_id]
     return rows
@@ -271,6 +272,7 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
             model = infos[0]
         else:
             model = client.submit(scene_info, config, pure=False).result()
+        add_noise_sigma(table, spec, folder)
         for condition in spec.conditions:
             ids = table.sample_id[table.condition == condition.name].tolist()
             pending = [i for i in ids if not (folder / degraded_relpath(condition.name, i)).exists()]
@@ -289,6 +291,19 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     manifest = build_manifest(spec, obs, table, model, psf_info, folder, counts)
     write_json_atomic(manifest_path, manifest)
     return GenerateResult(folder, len(samples), len(todo), done_before, time.perf_counter() - start, counts)
+
+
+def add_noise_sigma(table: pd.DataFrame, spec: DatasetSpec, folder: Path) -> None:
+    """Add ``noise_sigma``: each degraded image's rms per-pixel noise over the whole frame.
+
+    It follows from the sensor model, the sample's noise scale and the clean image's mean
+    (the blur conserves flux), so ``noise_sigma * sqrt(H * W)`` is the expected noise norm
+    ``||e||`` of the image, the ``delta`` of a discrepancy principle.
+    """
+    means = {p: float(read_exr(folder / p).mean()) for p in table.clean_path.unique()}
+    sensors = {c.name: c.sensor for c in spec.conditions}
+    table["noise_sigma"] = [sensors[c].noise_sigma(s, means[p])
+                            for c, s, p in zip(table.condition, table.noise_scale, table.clean_path)]
 
 
 def reuse_renders(spec: DatasetSpec, folder: Path, out: Path) -> int:

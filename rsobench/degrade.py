@@ -88,13 +88,17 @@ class SensorModel:
         """The sky background on the photometric scale."""
         return self.sky_e / self.full_well_e
 
-    def noise_sigma(self, noise_scale: float) -> float:
-        """Per-pixel noise standard deviation on the photometric scale at sky level.
+    def noise_sigma(self, noise_scale: float, mean_signal: float = 0.0) -> float:
+        """Root-mean-square per-pixel noise on the photometric scale.
 
-        Shot noise of the sky and read noise scaled by ``noise_scale``, plus the ADU
-        quantisation (gain^2 / 12), as a deconvolution's discrepancy principle needs it.
+        Shot noise of the signal and sky and read noise, scaled by ``noise_scale``, plus
+        the ADU quantisation (gain^2 / 12). With ``mean_signal`` the mean of the clean
+        image (the blur conserves flux, so it is also the blurred image's mean) this is
+        the figure whose ``sqrt(H * W)`` multiple is the expected noise norm ``||e||`` a
+        discrepancy principle needs; with 0 it is the noise at sky level.
         """
-        var_e = noise_scale**2 * (self.sky_e + self.read_noise_e**2) + self.gain_e_per_adu**2 / 12
+        mean_e = max(mean_signal, 0.0) * self.full_well_e + self.sky_e
+        var_e = noise_scale**2 * (mean_e + self.read_noise_e**2) + self.gain_e_per_adu**2 / 12
         return float(np.sqrt(var_e) / self.full_well_e)
 
 

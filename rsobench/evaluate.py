@@ -23,6 +23,7 @@ import os
 import platform
 import subprocess
 import time
+import warnings
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -110,7 +111,10 @@ def evaluate(method: str, dataset: str | Path, split: str = "test", condition: s
             degraded = load_images(folder, batch.degraded_path).astype(np.float64)
             clean = load_images(folder, batch.clean_path)
             t0 = time.perf_counter()
-            restored = np.asarray(instance.restore(degraded, psf, batch.noise_sigma.to_numpy()))
+            with warnings.catch_warnings():
+                # per-image flags (e.g. discrepancy_met) go into the results and the record
+                warnings.simplefilter("ignore", RuntimeWarning)
+                restored = np.asarray(instance.restore(degraded, psf, batch.noise_sigma.to_numpy()))
             elapsed = time.perf_counter() - t0
             seconds += elapsed
             if restored.shape != degraded.shape:
@@ -178,7 +182,9 @@ def _write_examples(path: Path, table: pd.DataFrame, rows: pd.DataFrame, method,
         picks[f"{metric}_worst"] = ids[values.argmax() if best == "min" else values.argmin()]
     chosen = rows.set_index("sample_id").loc[list(picks.values())]
     degraded = load_images(folder, chosen.degraded_path).astype(np.float64)
-    restored = np.asarray(method.restore(degraded, psf, chosen.noise_sigma.to_numpy()), dtype=np.float32)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        restored = np.asarray(method.restore(degraded, psf, chosen.noise_sigma.to_numpy()), dtype=np.float32)
     arrays = {"keys": np.array(list(picks)), "sample_ids": np.array(list(picks.values())),
               "degraded": degraded.astype(np.float32), "restored": restored,
               "clean": load_images(folder, chosen.clean_path)}

@@ -47,6 +47,10 @@ class NoRecovery:
 class KrylovTikhonov:
     """A Krylov-Tikhonov deconvolution of :mod:`rsobench.deconvolution`, discrepancy principle.
 
+    The sky background is estimated as each frame's median (most of a frame is sky) and
+    subtracted first: the clean target has a black sky, and the zero-boundary blur model
+    cannot fit a constant pedestal at the frame edges.
+
     Parameters
     ----------
     iterations : int
@@ -72,7 +76,9 @@ class KrylovTikhonov:
         from . import deconvolution
 
         solver = getattr(deconvolution, self.solver_name)
-        restored, info = solver(images, psf, noise_sigma, **self.params)
+        images = np.asarray(images, dtype=np.float64)
+        sky = np.median(images, axis=(-2, -1), keepdims=True)
+        restored, info = solver(images - sky, psf, noise_sigma, **self.params)
         self.last_info = {
             "regularization": np.atleast_1d(info.regularization),
             "residual_norm": np.atleast_1d(info.residual_norm),

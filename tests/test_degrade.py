@@ -104,15 +104,22 @@ def test_dataset_degradation_columns_and_files(tiny_dataset, tiny_spec):
         rows = index[index.condition == condition.name]
         low, high = condition.sensor.noise_scale
         assert rows.noise_scale.between(low, high).all() and rows.noise_scale.nunique() == len(rows)
-        np.testing.assert_allclose(rows.noise_sigma, [condition.sensor.noise_sigma(s) for s in rows.noise_scale])
+        np.testing.assert_allclose(rows.noise_sigma_sky, [condition.sensor.noise_sigma(s) for s in rows.noise_scale])
+        assert (rows.noise_sigma > rows.noise_sigma_sky).all()
         assert rows.seed_spawn_key.is_unique
         for row in rows.head(4).itertuples():
             degraded = read_exr(tiny_dataset / row.degraded_path)
             clean = read_exr(tiny_dataset / row.clean_path)
             assert degraded.shape == clean.shape and 0 <= degraded.min() and degraded.max() <= 1
             # the sky level stays, the object's flux is conserved by the blur
-            assert abs(np.median(degraded) - row.sky_level) < 5 * row.noise_sigma
+            assert abs(np.median(degraded) - row.sky_level) < 5 * row.noise_sigma_sky
             assert abs((degraded - row.sky_level).sum() / clean.sum() - 1) < 0.05
+            # noise_sigma * sqrt(H W) is the noise norm: compare with the residual of the
+            # re-blurred clean image (the blur is linear; bloom rarely acts at these levels)
+            kernel = read_psf_kernel(tiny_dataset / f"psf/{condition.name}.fits")
+            blurred = Blur(effective_kernel(kernel, condition.sensor), clean.shape)(clean[None])[0]
+            residual = np.linalg.norm(degraded - row.sky_level - blurred)
+            assert abs(residual / (row.noise_sigma * np.sqrt(clean.size)) - 1) < 0.1
     kernels = {c: read_psf_kernel(tiny_dataset / f"psf/{c}.fits") for c in ("nominal", "poor-seeing")}
     assert kernel_fwhm_px(kernels["poor-seeing"]) > 1.2 * kernel_fwhm_px(kernels["nominal"])
     assert (tiny_dataset / "psf/nominal.png").is_file()

@@ -14,6 +14,8 @@ from collections.abc import Callable, Iterator, Sequence
 
 from tqdm.auto import tqdm
 
+from .errors import RsobenchError
+
 
 def cpu_count() -> int:
     """Cores this process may use."""
@@ -40,13 +42,19 @@ def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
         with Client(scheduler) as client:
             yield client
         return
-    cluster = LocalCluster(
-        n_workers=workers,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":0",
-        silence_logs=logging.ERROR,
-    )
+    try:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
+    except RuntimeError as exc:
+        raise RsobenchError(
+            f"could not start {workers} dask worker process(es) ({exc}); worker processes are spawned and "
+            "re-import the main module, so a script must call rsobench under `if __name__ == \"__main__\":`"
+        ) from exc
     try:
         with Client(cluster) as client:
             yield client

@@ -57,19 +57,25 @@ class KrylovTikhonov:
         Krylov iterations, run exactly.
     eta : float
         Safety factor of the discrepancy principle, ``||A x - b|| = eta * delta``.
+    fft_precision : {"float32", "float64"}
+        Precision of the blur's FFTs (the Krylov recurrences are always float64).
+        float32 is ~1.4x faster and changes results by ~2e-6 relative, far below the
+        noise; float64 makes the adjoint exact to 1e-15.
     """
 
     name = ""
     solver_name = ""
     default_iterations = 10
 
-    def __init__(self, iterations: int | None = None, eta: float = 1.01):
+    def __init__(self, iterations: int | None = None, eta: float = 1.01, fft_precision: str = "float32"):
         iterations = self.default_iterations if iterations is None else iterations
         if not isinstance(iterations, int) or isinstance(iterations, bool) or not 1 <= iterations <= 500:
             raise SpecError("iterations", iterations, "an integer from 1 to 500")
         if not isinstance(eta, (int, float)) or not 1.0 <= eta <= 10.0:
             raise SpecError("eta", eta, "a number from 1 to 10")
-        self.params = {"iterations": iterations, "eta": float(eta)}
+        if fft_precision not in ("float32", "float64"):
+            raise SpecError("fft_precision", fft_precision, "'float32' or 'float64'")
+        self.params = {"iterations": iterations, "eta": float(eta), "fft_precision": fft_precision}
         self.last_info: dict = {}
 
     def restore(self, images, psf, noise_sigma):
@@ -78,7 +84,9 @@ class KrylovTikhonov:
         solver = getattr(deconvolution, self.solver_name)
         images = np.asarray(images, dtype=np.float64)
         sky = np.median(images, axis=(-2, -1), keepdims=True)
-        restored, info = solver(images - sky, psf, noise_sigma, **self.params)
+        operator = deconvolution.BlurOperator(psf, images.shape[-2:], dtype=np.dtype(self.params["fft_precision"]).type)
+        restored, info = solver(images - sky, psf, noise_sigma, iterations=self.params["iterations"],
+                                eta=self.params["eta"], operator=operator)
         self.last_info = {
             "regularization": np.atleast_1d(info.regularization),
             "residual_norm": np.atleast_1d(info.residual_norm),

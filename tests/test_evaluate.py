@@ -33,7 +33,8 @@ class Halve:
 
 def test_registry_names_defaults_and_errors():
     assert {"none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov"} <= set(available_methods())
-    assert get_method("gk-tikhonov").params == {"iterations": 10, "eta": 1.01}      # baselines/gk-tikhonov.toml
+    assert get_method("gk-tikhonov").params == {"iterations": 10, "eta": 1.01,        # baselines/gk-tikhonov.toml
+                                                "fft_precision": "float32"}
     assert get_method("arnoldi-tikhonov").params["iterations"] == 20
     assert get_method("hgmres", iterations=5).params["iterations"] == 5
     assert get_method("test_evaluate:Halve", factor=0.25).params == {"factor": 0.25}

@@ -131,11 +131,17 @@ def build_leaderboard(results: str | Path = "results", out: str | Path = "leader
     """
     results, out = Path(results), Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    groups: dict[tuple, list[tuple[Path, dict]]] = {}
+    latest: dict[tuple, tuple[Path, dict]] = {}
     for path in find_records(results):
+        if out.resolve() in path.resolve().parents and results.resolve() != out.resolve():
+            continue          # our own copies from an earlier run (e.g. results/leaderboard)
         record = json.loads(path.read_text())
-        key = (record["dataset"]["dataset_id"], record["condition"], record["split"])
-        groups.setdefault(key, []).append((path, record))
+        key = (record["dataset"]["dataset_id"], record["condition"], record["split"], record["method"]["label"])
+        if key not in latest or record["created_utc"] > latest[key][1]["created_utc"]:
+            latest[key] = (path, record)
+    groups: dict[tuple, list[tuple[Path, dict]]] = {}
+    for (dataset_id, condition, split, _), item in latest.items():
+        groups.setdefault((dataset_id, condition, split), []).append(item)
     texts = []
     for (dataset_id, condition, split), items in sorted(groups.items()):
         stem = f"{dataset_id}-{condition}-{split}"

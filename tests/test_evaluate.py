@@ -86,6 +86,12 @@ def test_leaderboard_tables_and_plots(tiny_dataset, tmp_path):
     table = pd.read_csv(board / "iss-tiny-1.0.0-nominal-test.csv")
     assert list(table.method) == ["none", "test_evaluate-Halve"]
     assert (board / "records" / "iss-tiny-1.0.0" / "nominal" / "test" / "none.json").is_file()
+    # a board inside the results folder, built twice, and a record seen twice: one row each
+    build_leaderboard(results, results / "board")
+    build_leaderboard(results, results / "board")
+    build_leaderboard(tmp_path, tmp_path / "again")      # finds results/ and board/records copies
+    again = pd.read_csv(tmp_path / "again" / "iss-tiny-1.0.0-nominal-test.csv")
+    assert list(again.method) == ["none", "test_evaluate-Halve"]
 
 
 def test_cli_evaluate_and_errors(tiny_dataset, tmp_path):

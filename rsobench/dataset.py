@@ -40,7 +40,7 @@ import pyarrow.parquet as pq
 from . import __version__
 from .cluster import chunked, cpu_count, dask_client, run_chunks
 from .degrade import draw_noise_scale
-from .errors import DatasetError, GeometryError
+from .errors import DatasetError, GeometryError, SpecError
 from .exr import read_exr
 from .geometry import Observation, Observer, find_best_pass, observe, parse_tle, pixel_scale_arcsec
 from .orientations import (assign_splits, canonical_quaternions, duplicate_statistics, orientation_set,
@@ -241,7 +241,6 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     """
     start = time.perf_counter()
     if workers < 1:
-        from .errors import SpecError
         raise SpecError("--workers", workers, "an integer of at least 1")
     obs = resolve_observation(spec)
     folder = dataset_folder(spec, out)
@@ -255,7 +254,7 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
         manifest = load_manifest(folder)
         return GenerateResult(folder, len(samples), 0, len(samples), time.perf_counter() - start, manifest["counts"])
 
-    reused = reuse_renders(spec, folder, Path(out))
+    reuse_renders(spec, folder, Path(out))
     threads = 0 if scheduler else max(1, cpu_count() // workers)
     config = scene_config(spec, obs, threads)
     todo = [(int(i), tuple(map(float, e))) for i, e, path in
@@ -493,6 +492,5 @@ def load_index(path: str | Path, condition: str | None = None) -> pd.DataFrame:
         return index
     names = list(dict.fromkeys(index.condition))
     if condition not in names:
-        from .errors import SpecError
         raise SpecError("condition", condition, f"one of this dataset's conditions: {', '.join(names)}")
     return index[index.condition == condition].reset_index(drop=True)

@@ -18,7 +18,8 @@ import numpy as np
 import scipy.fft
 from scipy.signal import convolve2d
 
-from rsobench.degrade import Blur, SensorModel, degrade_batch, effective_kernel
+from rsobench.blur import BlurOperator
+from rsobench.degrade import SensorModel, degrade_batch, effective_kernel
 
 
 def gaussian_kernel(sigma: float, size: int = 25) -> np.ndarray:
@@ -40,7 +41,7 @@ def main() -> None:
     rows = []
     for label, sensor in (("PSF only (no halo)", SensorModel(halo_fraction=0.0)),
                           ("PSF + halo (default)", SensorModel())):
-        blur = Blur(effective_kernel(kernel, sensor), (135, 240))
+        blur = BlurOperator(effective_kernel(kernel, sensor), (135, 240))
         rates = []
         with scipy.fft.set_workers(1):
             for _ in range(args.repeats):
@@ -49,7 +50,7 @@ def main() -> None:
                     rngs = [np.random.default_rng(j) for j in range(i, i + args.batch)]
                     degrade_batch(clean[i:i + args.batch], blur, sensor, rngs)
                 rates.append(args.images / (time.perf_counter() - start))
-        rows.append((label, blur.kernel.shape[0], statistics.median(rates)))
+        rows.append((label, blur.psf.shape[0], statistics.median(rates)))
     direct = []
     for _ in range(max(1, args.repeats // 2)):
         start = time.perf_counter()

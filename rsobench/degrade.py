@@ -12,7 +12,9 @@ Per image, on the photometric scale (1.0 = sensor full scale = ``full_well_e`` e
    range (the paper's "more noise than observed"), conversion to whole ADU by the gain,
    bias removed, back to the photometric scale, clipped to [0, 1].
 
-The kernel FFT is computed once per condition; images are processed in batches. Each
+The blur is :class:`rsobench.blur.BlurOperator`, the same operator the deconvolution
+baselines invert; its kernel FFT is computed once per condition and images are
+processed in batches. Each
 image's random numbers come only from its own generator (see
 :func:`rsobench.orientations.sample_rng`), so results do not depend on workers or order.
 
@@ -28,9 +30,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 from scipy.ndimage import gaussian_filter
 
+from .blur import BlurOperator
 from .errors import SpecError
 
 
@@ -118,45 +120,10 @@ def effective_kernel(psf: np.ndarray, sensor: SensorModel) -> np.ndarray:
     halo = moffat_kernel(sensor.halo_fwhm_px, sensor.halo_beta, radius)
     pad = radius - psf.shape[0] // 2
     core = np.pad(psf, pad)
-    halo_psf = Blur(halo, core.shape)(core)
+    halo_psf = BlurOperator(halo, core.shape).forward(core)
     kernel = (1 - sensor.halo_fraction) * core + sensor.halo_fraction * halo_psf
     kernel = np.clip(kernel, 0, None)
     return kernel / kernel.sum()
-
-
-class Blur:
-    """FFT convolution of (N, H, W) batches with one fixed kernel, zero boundary.
-
-    The frame is padded by the kernel radius (enough for a zero boundary) to a fast FFT
-    size; the kernel's transform is computed once.
-    """
-
-    def __init__(self, kernel: np.ndarray, image_shape: tuple[int, int]):
-        check_kernel(kernel, "kernel")
-        self.kernel = kernel
-        self.image_shape = image_shape
-        self.radius = (kernel.shape[0] // 2, kernel.shape[1] // 2)
-        self.fft_shape = tuple(scipy.fft.next_fast_len(n + k - 1, real=True)
-                               for n, k in zip(image_shape, kernel.shape))
-        self.kernel_fft = scipy.fft.rfft2(kernel, self.fft_shape)
-
-    def __call__(self, images: np.ndarray) -> np.ndarray:
-        h, w = self.image_shape
-        spectrum = scipy.fft.rfft2(images, self.fft_shape, axes=(-2, -1)) * self.kernel_fft
-        full = scipy.fft.irfft2(spectrum, self.fft_shape, axes=(-2, -1))
-        r0, r1 = self.radius
-        return full[..., r0:r0 + h, r1:r1 + w]
-
-
-def check_kernel(kernel: np.ndarray, field: str) -> None:
-    """A PSF kernel must be 2-D, odd-sized, finite, non-negative and sum to 1."""
-    kernel = np.asarray(kernel)
-    if kernel.ndim != 2 or kernel.shape[0] % 2 == 0 or kernel.shape[1] % 2 == 0:
-        raise SpecError(field, f"shape {kernel.shape}", "a 2-D kernel of odd size")
-    if not np.all(np.isfinite(kernel)) or kernel.min() < 0:
-        raise SpecError(field, f"min {np.nanmin(kernel):.3g}", "finite, non-negative values")
-    if abs(kernel.sum() - 1) > 1e-6:
-        raise SpecError(field, f"sum {kernel.sum():.6g}", "a kernel that sums to 1")
 
 
 def bloom(signal: np.ndarray, threshold: float, sigma_px: float) -> np.ndarray:
@@ -190,7 +157,7 @@ def draw_noise_scale(sensor: SensorModel, rng: np.random.Generator) -> float:
     return float(np.exp(rng.uniform(np.log(low), np.log(high)))) if high > low else float(low)
 
 
-def degrade_batch(clean: np.ndarray, blur: Blur, sensor: SensorModel,
+def degrade_batch(clean: np.ndarray, blur: BlurOperator, sensor: SensorModel,
                   rngs: list[np.random.Generator]) -> tuple[np.ndarray, list[dict]]:
     """Degrade a batch of clean images, one generator per image.
 
@@ -200,7 +167,7 @@ def degrade_batch(clean: np.ndarray, blur: Blur, sensor: SensorModel,
     params : list of dict
         Per image: ``noise_scale``, ``noise_sigma`` and ``sky_level`` (photometric scale).
     """
-    signal = bloom(blur(np.asarray(clean, dtype=np.float64)), sensor.bloom_threshold, sensor.bloom_sigma_px)
+    signal = bloom(blur.forward(np.asarray(clean, dtype=np.float64)), sensor.bloom_threshold, sensor.bloom_sigma_px)
     out = np.empty(signal.shape, dtype=np.float32)
     params = []
     for k, rng in enumerate(rngs):

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .blur import BlurOperator
 from .errors import SpecError
 
 ENTRY_POINT_GROUP = "rsobench.methods"
@@ -84,7 +85,7 @@ class KrylovTikhonov:
         solver = getattr(deconvolution, self.solver_name)
         images = np.asarray(images, dtype=np.float64)
         sky = np.median(images, axis=(-2, -1), keepdims=True)
-        operator = deconvolution.BlurOperator(psf, images.shape[-2:], dtype=np.dtype(self.params["fft_precision"]).type)
+        operator = BlurOperator(psf, images.shape[-2:], dtype=np.dtype(self.params["fft_precision"]).type)
         restored, info = solver(images - sky, psf, noise_sigma, iterations=self.params["iterations"],
                                 eta=self.params["eta"], operator=operator)
         self.last_info = {

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .degrade import Blur, SensorModel, degrade_batch, effective_kernel
+from .blur import BlurOperator
+from .degrade import SensorModel, degrade_batch, effective_kernel
 from .exr import read_exr, write_exr
 from .psf import read_psf_kernel
 from .scene import SceneConfig, get_renderer
@@ -87,8 +88,8 @@ class DegradeJob:
 
 
 @functools.lru_cache(maxsize=4)
-def _blur_for(psf_path: str, sensor: SensorModel, image_shape: tuple[int, int], mtime_ns: int) -> Blur:
-    return Blur(effective_kernel(read_psf_kernel(Path(psf_path)), sensor), image_shape)
+def _blur_for(psf_path: str, sensor: SensorModel, image_shape: tuple[int, int], mtime_ns: int) -> BlurOperator:
+    return BlurOperator(effective_kernel(read_psf_kernel(Path(psf_path)), sensor), image_shape)
 
 
 def degrade_chunk(sample_ids: list[int], job: DegradeJob) -> tuple[int, None]:

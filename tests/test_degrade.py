@@ -9,8 +9,8 @@ import pytest
 from astropy.io import fits
 
 from rsobench.dataset import generate, load_index, load_manifest
-from rsobench.degrade import (Blur, SensorModel, bloom, check_kernel, degrade_batch, effective_kernel,
-                              moffat_kernel, sensor_readout)
+from rsobench.blur import BlurOperator, check_psf
+from rsobench.degrade import SensorModel, bloom, degrade_batch, effective_kernel, moffat_kernel, sensor_readout
 from rsobench.errors import SpecError
 from rsobench.exr import read_exr
 from rsobench.psf import kernel_fwhm_px, read_psf_kernel
@@ -33,7 +33,7 @@ def test_psf_and_halo_conserve_flux():
     assert np.unravel_index(kernel.argmax(), kernel.shape) == (c, c)
     image = np.zeros((1, 200, 300))
     image[0, 90:110, 130:170] = 0.4
-    blurred = Blur(kernel, (200, 300))(image)
+    blurred = BlurOperator(kernel, (200, 300)).forward(image)
     # the Moffat halo's wings beyond the frame hold ~1e-3 of the flux
     assert abs(blurred.sum() / image.sum() - 1) < 2e-3
     # and the blur is the direct convolution (scipy, independent)
@@ -76,7 +76,7 @@ def test_noise_matches_the_sensor_model():
 
 def test_degrade_batch_is_per_image_deterministic():
     sensor = SensorModel()
-    blur = Blur(effective_kernel(gaussian_kernel(1.2), sensor), (135, 240))
+    blur = BlurOperator(effective_kernel(gaussian_kernel(1.2), sensor), (135, 240))
     clean = np.random.default_rng(0).random((3, 135, 240)) * 0.2
     a, pa = degrade_batch(clean, blur, sensor, [np.random.default_rng(s) for s in (5, 6, 7)])
     b, pb = degrade_batch(clean[1:2], blur, sensor, [np.random.default_rng(6)])
@@ -93,7 +93,7 @@ def test_degrade_batch_is_per_image_deterministic():
 ])
 def test_bad_kernels_rejected(kernel, message):
     with pytest.raises(SpecError, match=message):
-        check_kernel(kernel, "kernel")
+        check_psf(kernel)
 
 
 def test_dataset_degradation_columns_and_files(tiny_dataset, tiny_spec):
@@ -117,7 +117,7 @@ def test_dataset_degradation_columns_and_files(tiny_dataset, tiny_spec):
             # noise_sigma * sqrt(H W) is the noise norm: compare with the residual of the
             # re-blurred clean image (the blur is linear; bloom rarely acts at these levels)
             kernel = read_psf_kernel(tiny_dataset / f"psf/{condition.name}.fits")
-            blurred = Blur(effective_kernel(kernel, condition.sensor), clean.shape)(clean[None])[0]
+            blurred = BlurOperator(effective_kernel(kernel, condition.sensor), clean.shape).forward(clean[None])[0]
             residual = np.linalg.norm(degraded - row.sky_level - blurred)
             assert abs(residual / (row.noise_sigma * np.sqrt(clean.size)) - 1) < 0.1
     kernels = {c: read_psf_kernel(tiny_dataset / f"psf/{c}.fits") for c in ("nominal", "poor-seeing")}

@@ -33,7 +33,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 from .blur import BlurOperator
-from .errors import SpecError
+from .errors import require
 
 
 @dataclass(frozen=True)
@@ -71,8 +71,7 @@ class SensorModel:
     def validate(self, section: str) -> None:
         """Raise SpecError naming ``section.<field>`` for a value that is not allowed."""
         def check(ok, name, allowed):
-            if not ok:
-                raise SpecError(f"{section}.{name}", getattr(self, name), allowed)
+            require(ok, f"{section}.{name}", getattr(self, name), allowed)
         check(0 <= self.halo_fraction < 1, "halo_fraction", "a fraction from 0 to below 1")
         check(0 < self.halo_fwhm_px <= 200, "halo_fwhm_px", "pixels, above 0 and at most 200")
         check(1 < self.halo_beta <= 20, "halo_beta", "a Moffat index above 1 and at most 20")

@@ -37,3 +37,9 @@ class GeometryError(RsobenchError):
 
 class DatasetError(RsobenchError):
     """A dataset folder is missing, inconsistent, or belongs to another spec."""
+
+
+def require(ok: bool, field: str, value: object, allowed: str) -> None:
+    """Raise :class:`SpecError` naming ``field``, ``value`` and what is ``allowed`` unless ``ok``."""
+    if not ok:
+        raise SpecError(field, value, allowed)

@@ -51,7 +51,7 @@ from scipy.interpolate import RectBivariateSpline
 from scipy.spatial import cKDTree
 
 from . import __version__
-from .errors import SpecError
+from .errors import SpecError, require
 from .files import atomic_write, sha256_file
 
 __all__ = [
@@ -97,9 +97,6 @@ PREVIEW_STARS = 25
 # Spec
 
 
-def _check(ok: bool, field: str, value: object, allowed: str) -> None:
-    if not ok:
-        raise SpecError(field, value, allowed)
 
 
 def _is_int(value: object) -> bool:
@@ -200,17 +197,17 @@ class StarFieldSpec:
         """Check every field; raise :class:`SpecError` naming ``psf.<field>`` if one is bad."""
         def positive(name: str) -> None:
             value = getattr(self, name)
-            _check(_is_real(value) and math.isfinite(value) and value > 0, f"psf.{name}",
+            require(_is_real(value) and math.isfinite(value) and value > 0, f"psf.{name}",
                    value, "a finite number > 0")
 
         def non_negative(name: str) -> None:
             value = getattr(self, name)
-            _check(_is_real(value) and math.isfinite(value) and value >= 0, f"psf.{name}",
+            require(_is_real(value) and math.isfinite(value) and value >= 0, f"psf.{name}",
                    value, "a finite number >= 0")
 
         def integer(name: str, low: int) -> None:
             value = getattr(self, name)
-            _check(_is_int(value) and value >= low, f"psf.{name}", value,
+            require(_is_int(value) and value >= low, f"psf.{name}", value,
                    f"an integer >= {low}")
 
         for name in ("aperture_m", "focal_length_m", "pixel_pitch_um", "r0_m", "exposure_s",
@@ -222,31 +219,31 @@ class StarFieldSpec:
                           ("stars_per_frame", 0), ("seed", 0)):
             integer(name, low)
         obstruction = self.central_obstruction
-        _check(_is_real(obstruction) and 0 <= obstruction < 1, "psf.central_obstruction",
+        require(_is_real(obstruction) and 0 <= obstruction < 1, "psf.central_obstruction",
                obstruction, "a fraction of the aperture diameter in [0, 1)")
         waves = self.wavelengths_nm
-        _check(isinstance(waves, tuple) and len(waves) > 0
+        require(isinstance(waves, tuple) and len(waves) > 0
                and all(_is_real(w) and 100 <= w <= 20000 for w in waves),
                "psf.wavelengths_nm", waves, "a non-empty tuple of wavelengths in 100-20000 nm")
         zenith = self.zenith_angle_deg
-        _check(_is_real(zenith) and 0 <= zenith <= 80, "psf.zenith_angle_deg", zenith,
+        require(_is_real(zenith) and 0 <= zenith <= 80, "psf.zenith_angle_deg", zenith,
                "an angle in [0, 80] deg (r0 scales as cos(z)^(3/5), a plane-parallel "
                "atmosphere)")
         outer = self.outer_scale_m
         r0_max = r0_at(self.r0_m, max(waves), zenith)
-        _check(_is_real(outer) and outer >= 20 * r0_max, "psf.outer_scale_m", outer,
+        require(_is_real(outer) and outer >= 20 * r0_max, "psf.outer_scale_m", outer,
                f"an outer scale >= 20 r0 = {20 * r0_max:.3g} m (r0 at {max(waves):g} nm and "
                "the zenith angle), or inf; the von Kármán seeing formula needs L0 / r0 >= 20")
         shape = self.frame_size_px
-        _check(isinstance(shape, tuple) and len(shape) == 2
+        require(isinstance(shape, tuple) and len(shape) == 2
                and all(_is_int(n) and 64 <= n <= 16384 for n in shape),
                "psf.frame_size_px", shape, "(ny, nx), integers in 64-16384")
         most = shape[0] * shape[1] // 400
-        _check(self.stars_per_frame <= most, "psf.stars_per_frame", self.stars_per_frame,
+        require(self.stars_per_frame <= most, "psf.stars_per_frame", self.stars_per_frame,
                f"at most {most} stars in a {shape[0]} x {shape[1]} frame (a mean spacing of "
                ">= 20 px, so that many stars are isolated)")
         flux = self.star_flux_e
-        _check(isinstance(flux, tuple) and len(flux) == 2 and all(_is_real(f) for f in flux)
+        require(isinstance(flux, tuple) and len(flux) == 2 and all(_is_real(f) for f in flux)
                and 0 < flux[0] <= flux[1] and math.isfinite(flux[1]), "psf.star_flux_e", flux,
                "(low, high) electrons with 0 < low <= high")
         _Sampling.from_spec(self)  # raises if the optics cannot be sampled affordably
@@ -286,7 +283,7 @@ def seeing_fwhm_arcsec(r0_m: float, wavelength_nm: float, zenith_angle_deg: floa
     if math.isinf(outer_scale_m):
         return fwhm
     factor = 1.0 - 2.183 * (r0 / outer_scale_m) ** 0.356
-    _check(factor > 0, "psf.outer_scale_m", outer_scale_m,
+    require(factor > 0, "psf.outer_scale_m", outer_scale_m,
            f"an outer scale much larger than r0 = {r0:.3g} m")
     return fwhm * math.sqrt(factor)
 
@@ -626,7 +623,7 @@ def true_mean_psf(spec: StarFieldSpec, size: int = 25) -> np.ndarray:
     """
     spec.validate()
     sampling = _Sampling.from_spec(spec)
-    _check(_is_int(size) and size % 2 == 1 and 3 <= size < sampling.fov_px, "size", size,
+    require(_is_int(size) and size % 2 == 1 and 3 <= size < sampling.fov_px, "size", size,
            f"an odd size in 3-{sampling.fov_px - 1} px")
     spectrum = _psf_bank(_Optics.from_spec(spec)).mean(axis=0)
     spectrum = spectrum * _detector_transfer(spec, sampling, pixel_response=True)
@@ -1063,15 +1060,15 @@ def build_epsf(frames: Sequence[Path], oversampling: int = 2, cutout_px: int = 2
     from tqdm.auto import tqdm
 
     frames = [Path(f) for f in frames]
-    _check(len(frames) > 0, "frames", frames, "at least one FITS star frame")
-    _check(_is_int(oversampling) and 1 <= oversampling <= 8, "oversampling", oversampling,
+    require(len(frames) > 0, "frames", frames, "at least one FITS star frame")
+    require(_is_int(oversampling) and 1 <= oversampling <= 8, "oversampling", oversampling,
            "an integer in 1-8")
-    _check(_is_int(cutout_px) and cutout_px % 2 == 1 and cutout_px >= 7, "cutout_px",
+    require(_is_int(cutout_px) and cutout_px % 2 == 1 and cutout_px >= 7, "cutout_px",
            cutout_px, "an odd integer >= 7")
-    _check(_is_int(kernel_px) and kernel_px % 2 == 1 and 3 <= kernel_px <= cutout_px,
+    require(_is_int(kernel_px) and kernel_px % 2 == 1 and 3 <= kernel_px <= cutout_px,
            "kernel_px", kernel_px, f"an odd integer in 3-{cutout_px} (cutout_px)")
-    _check(_is_int(maxiters) and maxiters >= 1, "maxiters", maxiters, "an integer >= 1")
-    _check(max_stars is None or (_is_int(max_stars) and max_stars >= 1), "max_stars",
+    require(_is_int(maxiters) and maxiters >= 1, "maxiters", maxiters, "an integer >= 1")
+    require(max_stars is None or (_is_int(max_stars) and max_stars >= 1), "max_stars",
            max_stars, "None or an integer >= 1")
 
     candidates = []  # (DAOStarFinder flux, order, EPSFStar): only cutouts are kept
@@ -1080,7 +1077,7 @@ def build_epsf(frames: Sequence[Path], oversampling: int = 2, cutout_px: int = 2
     for path in tqdm(frames, desc="star frames", disable=not progress):
         data, header = _read_image(path, "frames")
         bad = int(np.count_nonzero(~np.isfinite(data)))
-        _check(bad == 0, "frames", str(path),
+        require(bad == 0, "frames", str(path),
                f"finite pixel values (it has {bad} NaN/inf pixels; mask or interpolate them)")
         hashes.append(sha256_file(path))
         background, rms = _background(data)
@@ -1143,7 +1140,7 @@ def kernel_fwhm_px(kernel: np.ndarray) -> float:
     axes' FWHM.
     """
     kernel = np.asarray(kernel, dtype=float)
-    _check(kernel.ndim == 2 and min(kernel.shape) >= 4 and np.isfinite(kernel).all()
+    require(kernel.ndim == 2 and min(kernel.shape) >= 4 and np.isfinite(kernel).all()
            and kernel.max() > 0, "kernel", kernel.shape,
            "a finite 2-D array, at least 4 x 4, with a positive maximum")
     rows, cols = np.nonzero(kernel >= 0.2 * kernel.max())
@@ -1239,18 +1236,18 @@ def read_psf_kernel(path: Path) -> np.ndarray:
     kernel, _ = _read_image(path, field)
     where = str(path)
     ny, nx = kernel.shape
-    _check(ny % 2 == 1 and nx % 2 == 1, field, where,
+    require(ny % 2 == 1 and nx % 2 == 1, field, where,
            f"a kernel with odd sizes (a central pixel); it is {ny} x {nx}")
-    _check(bool(np.isfinite(kernel).all()), field, where, "finite kernel values (it has NaN/inf)")
+    require(bool(np.isfinite(kernel).all()), field, where, "finite kernel values (it has NaN/inf)")
     peak = float(kernel.max())
-    _check(peak > 0, field, where, "a kernel with a positive maximum")
+    require(peak > 0, field, where, "a kernel with a positive maximum")
     low = float(kernel.min())
-    _check(low >= -1e-6 * peak, field, where,
+    require(low >= -1e-6 * peak, field, where,
            f"non-negative kernel values (down to -1e-6 x max); its minimum is {low:.3g} "
            f"(max {peak:.3g})")
     kernel = np.clip(kernel, 0.0, None)
     total = float(kernel.sum())
-    _check(abs(total - 1.0) <= 1e-3, field, where,
+    require(abs(total - 1.0) <= 1e-3, field, where,
            f"a kernel that sums to 1 (within 1e-3); it sums to {total:.6g}")
     if abs(total - 1.0) > 1e-6:
         warnings.warn(f"{where}: PSF kernel sums to {total:.6g}; renormalised to 1",
@@ -1258,7 +1255,7 @@ def read_psf_kernel(path: Path) -> np.ndarray:
     kernel = kernel / total
     cy = float((kernel.sum(axis=1) * np.arange(ny)).sum()) - (ny - 1) / 2
     cx = float((kernel.sum(axis=0) * np.arange(nx)).sum()) - (nx - 1) / 2
-    _check(abs(cx) <= 0.5 and abs(cy) <= 0.5, field, where,
+    require(abs(cx) <= 0.5 and abs(cy) <= 0.5, field, where,
            f"a centred kernel (centroid within 0.5 px of the central pixel); its centroid is "
            f"off by ({cx:+.3f}, {cy:+.3f}) px in (x, y)")
     return kernel

@@ -23,7 +23,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .degrade import SensorModel
-from .errors import SpecError
+from .errors import SpecError, require
 from .files import sha256_file
 from .psf import StarFieldSpec
 
@@ -34,13 +34,10 @@ _NAME_RE = re.compile(r"^[a-z0-9][a-z0-9._-]*$")
 _SEMVER_RE = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
 
 
-def _check(ok: bool, field_name: str, value: object, allowed: str) -> None:
-    if not ok:
-        raise SpecError(field_name, value, allowed)
 
 
 def _positive(field_name: str, value: float) -> None:
-    _check(value > 0, field_name, value, "must be > 0")
+    require(value > 0, field_name, value, "must be > 0")
 
 
 @dataclass(frozen=True)
@@ -60,9 +57,9 @@ class ObjectSpec:
         if self.model == PROCEDURAL_ISS:
             return
         path = self.model_path(base_dir)
-        _check(path.suffix.lower() in MODEL_SUFFIXES, "object.model", self.model,
+        require(path.suffix.lower() in MODEL_SUFFIXES, "object.model", self.model,
                f"'{PROCEDURAL_ISS}' or a model file ending in {', '.join(MODEL_SUFFIXES)}")
-        _check(path.is_file(), "object.model", self.model, f"no such file: {path}")
+        require(path.is_file(), "object.model", self.model, f"no such file: {path}")
 
     def model_path(self, base_dir: Path) -> Path:
         """Absolute path of a user model file (relative paths start at ``base_dir``)."""
@@ -85,22 +82,22 @@ class OrientationSpec:
     count: int | None = None
 
     def validate(self) -> None:
-        _check(self.kind in ("euler-grid", "uniform"), "orientations.kind", self.kind,
+        require(self.kind in ("euler-grid", "uniform"), "orientations.kind", self.kind,
                "one of 'euler-grid', 'uniform'")
         if self.kind == "euler-grid":
-            _check(self.steps is not None, "orientations.steps", None,
+            require(self.steps is not None, "orientations.steps", None,
                    "required for kind = 'euler-grid': steps per axis (one integer or three)")
-            _check(self.count is None, "orientations.count", self.count,
+            require(self.count is None, "orientations.count", self.count,
                    "only for kind = 'uniform'; the grid size follows from steps")
             for s in self.steps:
-                _check(1 <= s <= 360, "orientations.steps", list(self.steps),
+                require(1 <= s <= 360, "orientations.steps", list(self.steps),
                        "integers from 1 to 360")
         else:
-            _check(self.count is not None, "orientations.count", None,
+            require(self.count is not None, "orientations.count", None,
                    "required for kind = 'uniform': the number of rotations")
-            _check(self.steps is None, "orientations.steps", self.steps,
+            require(self.steps is None, "orientations.steps", self.steps,
                    "only for kind = 'euler-grid'")
-            _check(1 <= self.count <= 1_000_000, "orientations.count", self.count,
+            require(1 <= self.count <= 1_000_000, "orientations.count", self.count,
                    "an integer from 1 to 1000000")
 
     @property
@@ -124,11 +121,11 @@ class TelescopeSpec:
     def validate(self) -> None:
         for name in ("aperture_m", "focal_length_m", "pixel_size_um"):
             _positive(f"telescope.{name}", getattr(self, name))
-        _check(all(n > 0 for n in self.sensor_px), "telescope.sensor_px", list(self.sensor_px),
+        require(all(n > 0 for n in self.sensor_px), "telescope.sensor_px", list(self.sensor_px),
                "[width, height], positive integers")
-        _check(1 <= self.binning <= 64, "telescope.binning", self.binning, "an integer from 1 to 64")
+        require(1 <= self.binning <= 64, "telescope.binning", self.binning, "an integer from 1 to 64")
         for n, axis in zip(self.sensor_px, ("width", "height")):
-            _check(n // self.binning >= 8, "telescope.binning", self.binning,
+            require(n // self.binning >= 8, "telescope.binning", self.binning,
                    f"must leave at least 8 binned pixels across the sensor {axis} ({n} px)")
 
     @property
@@ -151,11 +148,11 @@ class ObserverSpec:
     altitude_m: float = 60.0
 
     def validate(self) -> None:
-        _check(-90 <= self.latitude_deg <= 90, "observer.latitude_deg", self.latitude_deg,
+        require(-90 <= self.latitude_deg <= 90, "observer.latitude_deg", self.latitude_deg,
                "degrees from -90 to 90")
-        _check(-180 <= self.longitude_deg <= 360, "observer.longitude_deg", self.longitude_deg,
+        require(-180 <= self.longitude_deg <= 360, "observer.longitude_deg", self.longitude_deg,
                "degrees from -180 to 360 (east positive)")
-        _check(-500 <= self.altitude_m <= 9000, "observer.altitude_m", self.altitude_m,
+        require(-500 <= self.altitude_m <= 9000, "observer.altitude_m", self.altitude_m,
                "metres from -500 to 9000")
 
 
@@ -181,11 +178,11 @@ class OrbitSpec:
         parse_tle(*self.tle)
         if self.time != "auto":
             parse_utc(self.time, "orbit.time")
-        _check(0 < self.search_days <= 30, "orbit.search_days", self.search_days,
+        require(0 < self.search_days <= 30, "orbit.search_days", self.search_days,
                "days, more than 0 and at most 30")
-        _check(0 <= self.min_elevation_deg < 90, "orbit.min_elevation_deg",
+        require(0 <= self.min_elevation_deg < 90, "orbit.min_elevation_deg",
                self.min_elevation_deg, "degrees from 0 to below 90")
-        _check(-90 <= self.max_sun_elevation_deg <= 90, "orbit.max_sun_elevation_deg",
+        require(-90 <= self.max_sun_elevation_deg <= 90, "orbit.max_sun_elevation_deg",
                self.max_sun_elevation_deg, "degrees from -90 to 90")
 
 
@@ -204,15 +201,15 @@ class RenderSpec:
     resolution: tuple[int, int] | None = None
 
     def validate(self, telescope: TelescopeSpec) -> None:
-        _check(1 <= self.samples <= 65536, "render.samples", self.samples,
+        require(1 <= self.samples <= 65536, "render.samples", self.samples,
                "an integer from 1 to 65536")
-        _check(0 <= self.seed < 2**31, "render.seed", self.seed, "an integer from 0 to 2**31-1")
-        _check(0 < self.exposure <= 100, "render.exposure", self.exposure,
+        require(0 <= self.seed < 2**31, "render.seed", self.seed, "an integer from 0 to 2**31-1")
+        require(0 < self.exposure <= 100, "render.exposure", self.exposure,
                "a number above 0 and at most 100 (1.0 = sensor full scale)")
         if self.resolution is not None:
             w, h = self.resolution
             bw, bh = telescope.binned_px
-            _check(8 <= w <= bw and 8 <= h <= bh, "render.resolution", list(self.resolution),
+            require(8 <= w <= bw and 8 <= h <= bh, "render.resolution", list(self.resolution),
                    f"[width, height] from 8 up to the binned sensor {bw} x {bh} "
                    "(telescope.sensor_px / telescope.binning)")
 
@@ -234,11 +231,11 @@ class SplitSpec:
     def validate(self) -> None:
         for name in ("train", "val", "test"):
             value = getattr(self, name)
-            _check(0 <= value <= 1, f"splits.{name}", value, "a fraction from 0 to 1")
+            require(0 <= value <= 1, f"splits.{name}", value, "a fraction from 0 to 1")
         total = self.train + self.val + self.test
-        _check(abs(total - 1) < 1e-9, "splits", [self.train, self.val, self.test],
+        require(abs(total - 1) < 1e-9, "splits", [self.train, self.val, self.test],
                f"train + val + test must sum to 1 (they sum to {total:g})")
-        _check(self.method in ("grouped", "random"), "splits.method", self.method,
+        require(self.method in ("grouped", "random"), "splits.method", self.method,
                "one of 'grouped', 'random'")
 
     @property
@@ -271,18 +268,18 @@ class ConditionSpec:
 
     def validate(self, base_dir: Path) -> None:
         prefix = f"conditions.{self.name}"
-        _check(bool(_NAME_RE.match(self.name)), "conditions", self.name,
+        require(bool(_NAME_RE.match(self.name)), "conditions", self.name,
                "condition names of lower-case letters, digits, '.', '_' and '-'")
-        _check(self.epsf_oversampling in (1, 2, 3, 4), f"{prefix}.epsf_oversampling", self.epsf_oversampling,
+        require(self.epsf_oversampling in (1, 2, 3, 4), f"{prefix}.epsf_oversampling", self.epsf_oversampling,
                "1, 2, 3 or 4 (2 rebuilt a known PSF best here)")
-        _check(1 <= self.epsf_max_iters <= 100, f"{prefix}.epsf_max_iters", self.epsf_max_iters,
+        require(1 <= self.epsf_max_iters <= 100, f"{prefix}.epsf_max_iters", self.epsf_max_iters,
                "an integer from 1 to 100")
-        _check(self.kernel_px % 2 == 1 and 3 <= self.kernel_px <= 101, f"{prefix}.kernel_px", self.kernel_px,
+        require(self.kernel_px % 2 == 1 and 3 <= self.kernel_px <= 101, f"{prefix}.kernel_px", self.kernel_px,
                "an odd integer from 3 to 101")
         self.sensor.validate(prefix)
         if self.psf_file is not None:
             path = self.psf_path(base_dir)
-            _check(path.is_file(), f"{prefix}.psf_file", self.psf_file, f"no such file: {path}")
+            require(path.is_file(), f"{prefix}.psf_file", self.psf_file, f"no such file: {path}")
             return
         try:
             self.stars.validate()
@@ -449,7 +446,7 @@ def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
     """Build and validate a :class:`DatasetSpec` from parsed TOML data."""
     allowed = sorted(set(_TOP_LEVEL) | set(_SECTIONS) | {"conditions"})
     for key in data:
-        _check(key in allowed, key, data[key], f"unknown key; allowed top-level keys: {', '.join(allowed)}")
+        require(key in allowed, key, data[key], f"unknown key; allowed top-level keys: {', '.join(allowed)}")
     kwargs = {}
     for key, kind in _TOP_LEVEL.items():
         if key in data:
@@ -458,15 +455,15 @@ def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
             raise SpecError(key, None, f"required ({kind.__name__})")
     for key, cls in _SECTIONS.items():
         table = data.get(key, {})
-        _check(isinstance(table, dict), key, table, "a TOML table")
+        require(isinstance(table, dict), key, table, "a TOML table")
         kwargs[key] = _build_section(cls, key, table)
     kwargs["conditions"] = _build_conditions(data.get("conditions", {DEFAULT_CONDITION: {}}))
     spec = DatasetSpec(base_dir=base_dir, **kwargs)
-    _check(bool(_NAME_RE.match(spec.name)), "name", spec.name,
+    require(bool(_NAME_RE.match(spec.name)), "name", spec.name,
            "lower-case letters, digits, '.', '_' and '-', starting with a letter or digit")
-    _check(bool(_SEMVER_RE.match(spec.version)), "version", spec.version,
+    require(bool(_SEMVER_RE.match(spec.version)), "version", spec.version,
            "a semantic version MAJOR.MINOR.PATCH such as '1.0.0'")
-    _check(0 <= spec.seed < 2**63, "seed", spec.seed, "an integer from 0 to 2**63-1")
+    require(0 <= spec.seed < 2**63, "seed", spec.seed, "an integer from 0 to 2**63-1")
     spec.object.validate(base_dir)
     spec.orientations.validate()
     spec.telescope.validate()
@@ -480,25 +477,25 @@ def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
 
 
 def _build_conditions(tables) -> tuple[ConditionSpec, ...]:
-    _check(isinstance(tables, dict) and len(tables) > 0, "conditions", tables,
+    require(isinstance(tables, dict) and len(tables) > 0, "conditions", tables,
            "one or more tables [conditions.<name>]")
     sensor_keys = [f.name for f in dataclasses.fields(SensorModel)]
     star_keys = [f.name for f in dataclasses.fields(StarFieldSpec) if f.name not in _TELESCOPE_STAR_FIELDS]
     conditions = []
     for name, table in tables.items():
         prefix = f"conditions.{name}"
-        _check(isinstance(table, dict), prefix, table, "a TOML table")
+        require(isinstance(table, dict), prefix, table, "a TOML table")
         table = dict(table)
         stars = table.pop("stars", {})
-        _check(isinstance(stars, dict), f"{prefix}.stars", stars, "a TOML table")
+        require(isinstance(stars, dict), f"{prefix}.stars", stars, "a TOML table")
         allowed = [*_CONDITION_KEYS, *sensor_keys, "stars"]
         for key in table:
-            _check(key in allowed, f"{prefix}.{key}", table[key],
+            require(key in allowed, f"{prefix}.{key}", table[key],
                    f"unknown key; allowed keys in [{prefix}]: {', '.join(allowed)}")
         own = {k: v for k, v in table.items() if k in _CONDITION_KEYS}
         sensor = {k: v for k, v in table.items() if k in sensor_keys}
         for key in stars:
-            _check(key in star_keys, f"{prefix}.stars.{key}", stars[key],
+            require(key in star_keys, f"{prefix}.stars.{key}", stars[key],
                    f"unknown key; allowed keys in [{prefix}.stars]: {', '.join(star_keys)}"
                    + ("; the optics come from [telescope]" if key in _TELESCOPE_STAR_FIELDS else ""))
         conditions.append(ConditionSpec(
@@ -517,7 +514,7 @@ def _section_kwargs(cls, section: str, table: dict, only=None) -> dict:
     kwargs = {}
     for key, value in table.items():
         field_name = f"{section}.{key}"
-        _check(key in names, field_name, value, f"unknown key; allowed keys in [{section}]: {', '.join(names)}")
+        require(key in names, field_name, value, f"unknown key; allowed keys in [{section}]: {', '.join(names)}")
         kwargs[key] = _coerce(field_name, value, hints[key])
     return kwargs
 
@@ -538,19 +535,19 @@ def _coerce(field_name: str, value, hint):
         if field_name == "orientations.steps" and isinstance(value, int) and not isinstance(value, bool):
             value = [value] * 3
         if args[-1] is Ellipsis:
-            _check(isinstance(value, list) and len(value) > 0, field_name, value,
+            require(isinstance(value, list) and len(value) > 0, field_name, value,
                    f"a non-empty list of {kind.__name__} values")
         else:
-            _check(isinstance(value, list) and len(value) == len(args), field_name, value,
+            require(isinstance(value, list) and len(value) == len(args), field_name, value,
                    f"a list of {len(args)} {kind.__name__} values")
         return tuple(_coerce(f"{field_name}[{i}]", v, kind) for i, v in enumerate(value))
     if hint is float:
-        _check(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, value, "a number")
+        require(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, value, "a number")
         return float(value)
     if hint is int:
-        _check(isinstance(value, int) and not isinstance(value, bool), field_name, value, "an integer")
+        require(isinstance(value, int) and not isinstance(value, bool), field_name, value, "an integer")
         return value
     if hint is str:
-        _check(isinstance(value, str), field_name, value, "a string")
+        require(isinstance(value, str), field_name, value, "a string")
         return value
     raise TypeError(f"unsupported type hint {hint!r} for {field_name}")

@@ -33,7 +33,7 @@ import warnings  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.fft  # noqa: E402
 
-from rsobench.deconvolution import (  # noqa: E402
+from rsobench.methods.deconvolution import (  # noqa: E402
     BlurOperator,
     DirectBlurOperator,
     arnoldi_tikhonov,

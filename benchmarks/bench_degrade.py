@@ -1,6 +1,6 @@
 """Benchmark: degradation throughput on 240 x 135 images with a 25 x 25 kernel.
 
-Times :func:`rsobench.degrade.degrade_batch` (PSF + halo convolution by FFT, bloom,
+Times :func:`rsobench.sim.degrade.degrade_batch` (PSF + halo convolution by FFT, bloom,
 sky, shot and read noise, ADU, clipping) on batches of 16 images with one core, against
 the same blur done by direct convolution (``scipy.signal.convolve2d``) in the same run.
 Reports the median of ``repeats`` runs. Aim: at least 100 images/s per core.
@@ -18,8 +18,8 @@ import numpy as np
 import scipy.fft
 from scipy.signal import convolve2d
 
-from rsobench.blur import BlurOperator
-from rsobench.degrade import SensorModel, degrade_batch, effective_kernel
+from rsobench.sim.blur import BlurOperator
+from rsobench.sim.degrade import SensorModel, degrade_batch, effective_kernel
 
 
 def gaussian_kernel(sigma: float, size: int = 25) -> np.ndarray:

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from rsobench.dataset import generate, resolve_observation, scene_config
-from rsobench.orientations import orientation_set
-from rsobench.spec import spec_from_dict
+from rsobench.dataset.generate import generate, resolve_observation, scene_config
+from rsobench.sim.orientations import orientation_set
+from rsobench.dataset.spec import spec_from_dict
 
 REPO = Path(__file__).resolve().parent.parent
 PAPER_FRAMES = 13824
@@ -65,7 +65,7 @@ def bare_loop_seconds_per_frame(frames: int, samples: int) -> float:
     """Per-frame seconds of a plain bpy render loop over the same scene."""
     import bpy
 
-    from rsobench.scene import SceneRenderer
+    from rsobench.sim.scene import SceneRenderer
 
     spec = bench_spec(frames, samples)
     obs = resolve_observation(spec)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rsobench import psf
+from rsobench.sim import psf
 
 
 def main() -> None:

@@ -6,17 +6,17 @@ Python API (imported lazily, so ``import rsobench`` stays cheap)::
     rsobench.generate(spec, out)  # render a dataset (resumes finished work)
     rsobench.load_index(path)     # the dataset's index as a pandas DataFrame
     rsobench.load_manifest(path)  # its manifest as a dict
-    rsobench.verify(path)         # a list of problems, empty when whole
+    rsobench.dataset.verify(path)         # a list of problems, empty when whole
 """
 
 __version__ = "0.1.0"
 
 _API = {
-    "load_spec": "spec",
-    "generate": "dataset",
-    "load_index": "dataset",
-    "load_manifest": "dataset",
-    "verify": "verify",
+    "load_spec": "dataset.spec",
+    "generate": "dataset.generate",
+    "load_index": "dataset.layout",
+    "load_manifest": "dataset.layout",
+    "verify": "dataset.verify",
 }
 __all__ = ["__version__", *_API]
 

@@ -38,9 +38,9 @@ def find_spec(name_or_path: str) -> Path:
 
 
 def _generate(args) -> int:
-    from .dataset import generate
-    from .spec import load_spec
-    from .verify import dataset_card
+    from .dataset.generate import generate
+    from .dataset.spec import load_spec
+    from .dataset.verify import dataset_card
 
     spec = load_spec(find_spec(args.spec))
     result = generate(spec, out=args.out, workers=args.workers, scheduler=args.scheduler,
@@ -52,7 +52,7 @@ def _generate(args) -> int:
 
 
 def _verify(args) -> int:
-    from .verify import verify
+    from .dataset.verify import verify
 
     problems = verify(args.path)
     for line in problems:
@@ -65,7 +65,7 @@ def _verify(args) -> int:
 
 
 def _preview(args) -> int:
-    from .preview import write_preview
+    from .dataset.preview import write_preview
 
     out = write_preview(args.path, args.out, condition=args.condition, count=args.count, split=args.split)
     print(f"preview: {out}")
@@ -73,8 +73,8 @@ def _preview(args) -> int:
 
 
 def _psf_simulate(args) -> int:
-    from .psf import simulate_star_frames
-    from .spec import load_spec
+    from .sim.psf import simulate_star_frames
+    from .dataset.spec import load_spec
 
     spec = load_spec(find_spec(args.spec))
     condition = spec.condition(args.condition) if args.condition else spec.conditions[0]
@@ -84,7 +84,7 @@ def _psf_simulate(args) -> int:
 
 
 def _psf_build(args) -> int:
-    from .psf import build_epsf, write_psf_fits
+    from .sim.psf import build_epsf, write_psf_fits
 
     if args.kernel_px % 2 == 0:
         raise SpecError("--kernel-px", args.kernel_px, "an odd number of pixels")
@@ -115,7 +115,7 @@ def parse_params(items: list[str]) -> dict:
 
 
 def _evaluate(args) -> int:
-    from .evaluate import evaluate
+    from .bench.evaluate import evaluate
 
     result = evaluate(args.method, args.dataset, split=args.split, condition=args.condition,
                       params=parse_params(args.param), out=args.out, batch_size=args.batch_size,
@@ -133,7 +133,7 @@ def _evaluate(args) -> int:
 
 
 def _leaderboard(args) -> int:
-    from .leaderboard import build_leaderboard
+    from .bench.leaderboard import build_leaderboard
 
     text = build_leaderboard(args.results, args.out)
     if not text:
@@ -144,7 +144,7 @@ def _leaderboard(args) -> int:
 
 
 def _info(args) -> int:
-    from .verify import dataset_card
+    from .dataset.verify import dataset_card
 
     print(dataset_card(args.path))
     return 0

@@ -43,3 +43,25 @@ def require(ok: bool, field: str, value: object, allowed: str) -> None:
     """Raise :class:`SpecError` naming ``field``, ``value`` and what is ``allowed`` unless ``ok``."""
     if not ok:
         raise SpecError(field, value, allowed)
+
+
+def check_number(field: str, value: object, low: float | None = None, high: float | None = None,
+                 integer: bool = False, unit: str = "") -> float | int:
+    """A finite number in ``[low, high]`` (an integer where asked), else :class:`SpecError`.
+
+    Booleans are not numbers here. Returns the value as ``int`` or ``float``.
+    """
+    import math
+    import numbers
+
+    kind = "an integer" if integer else "a finite number"
+    bounds = (f" from {low:g} to {high:g}" if low is not None and high is not None
+              else f" >= {low:g}" if low is not None else f" <= {high:g}" if high is not None else "")
+    allowed = f"{kind}{f' ({unit})' if unit else ''}{bounds}"
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise SpecError(field, value, allowed)
+    number = float(value)
+    if (not math.isfinite(number) or (integer and number != int(number))
+            or (low is not None and number < low) or (high is not None and number > high)):
+        raise SpecError(field, value, allowed)
+    return int(number) if integer else number

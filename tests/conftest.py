@@ -13,7 +13,7 @@ DATASETS = REPO / "datasets"
 
 @pytest.fixture(scope="session")
 def tiny_spec():
-    from rsobench.spec import load_spec
+    from rsobench.dataset.spec import load_spec
 
     return load_spec(DATASETS / "iss-tiny.toml")
 
@@ -21,7 +21,7 @@ def tiny_spec():
 @pytest.fixture(scope="session")
 def tiny_dataset(tiny_spec, tmp_path_factory):
     """The tiny dataset, generated once with one worker; tests must not modify it."""
-    from rsobench.dataset import generate
+    from rsobench.dataset.generate import generate
 
     out = tmp_path_factory.mktemp("tiny")
     result = generate(tiny_spec, out=out, workers=1, progress=False)

@@ -1,0 +1,2 @@
+"""Benchmark: metrics, evaluate (per-sample results and records), and the leaderboard.
+"""

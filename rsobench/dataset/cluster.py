@@ -1,0 +1,95 @@
+"""dask.distributed execution: a LocalCluster by default, or an existing scheduler.
+
+Work is split into chunks; each chunk is one task. Progress is a tqdm bar counting
+items (not chunks), with rate and ETA. Ctrl-C cancels what is pending and closes the
+cluster; finished chunks stay on disk, so the next run resumes.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+from collections.abc import Callable, Iterator, Sequence
+
+from tqdm.auto import tqdm
+
+from ..errors import RsobenchError
+
+
+def cpu_count() -> int:
+    """Cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
+    """A dask.distributed Client on an existing scheduler or a new LocalCluster.
+
+    Parameters
+    ----------
+    workers : int
+        Worker processes of the LocalCluster (one thread each). Ignored with ``scheduler``.
+    scheduler : str, optional
+        Address of a running scheduler, e.g. ``"tcp://10.0.0.5:8786"``.
+    """
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        with Client(scheduler) as client:
+            yield client
+        return
+    try:
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":0",
+            silence_logs=logging.ERROR,
+        )
+    except RuntimeError as exc:
+        raise RsobenchError(
+            f"could not start {workers} dask worker process(es) ({exc}); worker processes are spawned and "
+            "re-import the main module, so a script must call rsobench under `if __name__ == \"__main__\":`"
+        ) from exc
+    try:
+        with Client(cluster) as client:
+            yield client
+    finally:
+        cluster.close()
+
+
+def chunked(items: Sequence, size: int) -> list[list]:
+    """Split a sequence into lists of at most ``size`` items."""
+    return [list(items[i:i + size]) for i in range(0, len(items), size)]
+
+
+def run_chunks(client, function: Callable, chunks: list[list], *args,
+               description: str, unit: str, total: int | None = None,
+               initial: int = 0, progress: bool = True) -> list:
+    """Run ``function(chunk, *args)`` for every chunk on the cluster, showing progress.
+
+    Each call must return ``(n_items_done, result)``. Returns the results in completion
+    order. On KeyboardInterrupt the pending futures are cancelled and it re-raises.
+    """
+    from dask.distributed import as_completed
+
+    futures = [client.submit(function, chunk, *args, pure=False) for chunk in chunks]
+    results = []
+    total = total if total is not None else initial + sum(len(c) for c in chunks)
+    bar = tqdm(total=total, initial=initial, desc=description, unit=unit,
+               disable=not progress, dynamic_ncols=True, smoothing=0.1)
+    try:
+        for future in as_completed(futures):
+            done, result = future.result()
+            bar.update(done)
+            results.append(result)
+    except BaseException:
+        client.cancel(futures)
+        raise
+    finally:
+        bar.close()
+    return results

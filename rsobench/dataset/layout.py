@@ -1,0 +1,103 @@
+"""Where a dataset keeps its files, and reading them back.
+
+A dataset lives in ``<out>/<name>-<version>/``:
+
+- ``spec.json``: the resolved spec, written first; it claims the folder for that spec.
+- ``clean/<sample_id>.exr``: the clean renders (single channel, photometric scale).
+- ``psf/<condition>.fits`` and ``.png``: each degradation condition's ePSF and preview;
+  ``psf/<condition>.npy``: the same kernel as a plain array (what the methods read).
+- ``degraded/<condition>/<sample_id>.exr``: what the sensor reads under that condition.
+- ``index.parquet``: one row per sample and condition (labels, split, rotation group,
+  per-sample degradation parameters and seed, paths, hashes).
+- ``manifest.json``: written last; its presence means the dataset is complete.
+
+This module imports neither bpy nor astropy nor torch, so that evaluating a method on a
+dataset stays light.
+"""
+
+from __future__ import annotations
+
+import json
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DatasetError, SpecError
+from .exr import read_exr
+
+SPEC_FILE = "spec.json"
+INDEX_FILE = "index.parquet"
+MANIFEST_FILE = "manifest.json"
+CLEAN_DIR = "clean"
+DEGRADED_DIR = "degraded"
+PSF_DIR = "psf"
+SPLITS = ("train", "val", "test")
+ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
+QUATERNION_COLUMNS = ["qw", "qx", "qy", "qz"]
+EULER_COLUMNS = ["euler_x", "euler_y", "euler_z"]
+
+
+def clean_relpath(sample_id: int) -> str:
+    """Relative path of a sample's clean image inside the dataset folder."""
+    return f"{CLEAN_DIR}/{sample_id:06d}.exr"
+
+
+def degraded_relpath(condition: str, sample_id: int) -> str:
+    """Relative path of a sample's degraded image under one condition."""
+    return f"{DEGRADED_DIR}/{condition}/{sample_id:06d}.exr"
+
+
+def psf_relpath(condition: str, suffix: str = ".fits") -> str:
+    """Relative path of a condition's ePSF: ``.fits`` (kernel and ePSF), ``.png`` (preview)
+    or ``.npy`` (the kernel alone)."""
+    return f"{PSF_DIR}/{condition}{suffix}"
+
+
+def require_dataset(path: str | Path) -> Path:
+    """The folder of a finished dataset, or DatasetError saying what it is instead."""
+    folder = Path(path)
+    if not (folder / MANIFEST_FILE).is_file():
+        if (folder / SPEC_FILE).is_file():
+            raise DatasetError(f"{folder} is an unfinished dataset (no {MANIFEST_FILE}): "
+                               "re-run `rsobench generate` with the same spec to finish it")
+        raise DatasetError(f"{folder} is not an rsobench dataset (no {MANIFEST_FILE})")
+    return folder
+
+
+def load_manifest(path: str | Path) -> dict:
+    """The manifest of a finished dataset."""
+    folder = require_dataset(path)
+    return json.loads((folder / MANIFEST_FILE).read_text())
+
+
+def load_index(path: str | Path, condition: str | None = None):
+    """The index of a finished dataset as a pandas DataFrame.
+
+    One row per sample and degradation condition; with ``condition``, only that
+    condition's rows (one per sample).
+    """
+    import pyarrow.parquet as pq
+
+    folder = require_dataset(path)
+    index = pq.read_table(folder / INDEX_FILE).to_pandas()
+    if condition is None:
+        return index
+    names = list(dict.fromkeys(index.condition))
+    if condition not in names:
+        raise SpecError("condition", condition, f"one of this dataset's conditions: {', '.join(names)}")
+    return index[index.condition == condition].reset_index(drop=True)
+
+
+def load_images(folder: str | Path, relpaths, threads: int = 8) -> np.ndarray:
+    """Read EXR images into one (N, H, W) float32 array, with a thread pool."""
+    folder = Path(folder)
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        images = list(pool.map(lambda rel: read_exr(folder / rel), relpaths))
+    return np.stack(images) if images else np.zeros((0, 0, 0), np.float32)
+
+
+def load_kernel(path: str | Path, condition: str) -> np.ndarray:
+    """A condition's ePSF kernel (``psf/<condition>.npy``), as the degradation used it."""
+    folder = require_dataset(path)
+    return np.load(folder / psf_relpath(condition, ".npy"))

@@ -1,0 +1,484 @@
+"""Dataset specs: frozen dataclasses loaded from TOML.
+
+A spec says everything that determines a dataset: the object, the orientation set, the
+telescope and camera, the observer, the orbit and time, the render settings and the
+splits. Loading validates every field; each error names the field, the value and what
+is allowed, and unknown keys are rejected.
+
+A dataset's identity is ``name`` + semantic ``version`` + the sha256 of the canonical
+(sorted-key JSON) resolved spec, see :meth:`DatasetSpec.sha256`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import re
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+
+from ..errors import SpecError, require
+from ..files import sha256_file
+from ..sim.degrade import SensorModel
+from ..sim.orientations import OrientationSpec, SplitSpec
+from ..sim.psf import StarFieldSpec
+
+SPEC_SCHEMA_VERSION = 1
+PROCEDURAL_ISS = "iss"
+MODEL_SUFFIXES = (".blend", ".glb", ".gltf", ".obj")
+_NAME_RE = re.compile(r"^[a-z0-9][a-z0-9._-]*$")
+_SEMVER_RE = re.compile(r"^(0|[1-9]\d*)\.(0|[1-9]\d*)\.(0|[1-9]\d*)$")
+
+
+
+
+def _positive(field_name: str, value: float) -> None:
+    require(value > 0, field_name, value, "must be > 0")
+
+
+@dataclass(frozen=True)
+class ObjectSpec:
+    """The rendered object.
+
+    ``model`` is ``"iss"`` for the procedural ISS, or a path to a ``.blend``, ``.glb``,
+    ``.gltf`` or ``.obj`` file (relative paths are taken from the spec file's folder).
+    ``scale`` is metres per model unit. The model's own axes are its body frame.
+    """
+
+    model: str = PROCEDURAL_ISS
+    scale: float = 1.0
+
+    def validate(self, base_dir: Path) -> None:
+        _positive("object.scale", self.scale)
+        if self.model == PROCEDURAL_ISS:
+            return
+        path = self.model_path(base_dir)
+        require(path.suffix.lower() in MODEL_SUFFIXES, "object.model", self.model,
+               f"'{PROCEDURAL_ISS}' or a model file ending in {', '.join(MODEL_SUFFIXES)}")
+        require(path.is_file(), "object.model", self.model, f"no such file: {path}")
+
+    def model_path(self, base_dir: Path) -> Path:
+        """Absolute path of a user model file (relative paths start at ``base_dir``)."""
+        path = Path(self.model).expanduser()
+        return path if path.is_absolute() else (base_dir / path).resolve()
+
+
+@dataclass(frozen=True)
+class TelescopeSpec:
+    """Telescope and camera. The effective pixel is ``pixel_size_um * binning``."""
+
+    aperture_m: float = 0.5
+    focal_length_m: float = 8.0
+    pixel_size_um: float = 2.9
+    sensor_px: tuple[int, int] = (1920, 1080)
+    binning: int = 8
+
+    def validate(self) -> None:
+        for name in ("aperture_m", "focal_length_m", "pixel_size_um"):
+            _positive(f"telescope.{name}", getattr(self, name))
+        require(all(n > 0 for n in self.sensor_px), "telescope.sensor_px", list(self.sensor_px),
+               "[width, height], positive integers")
+        require(1 <= self.binning <= 64, "telescope.binning", self.binning, "an integer from 1 to 64")
+        for n, axis in zip(self.sensor_px, ("width", "height")):
+            require(n // self.binning >= 8, "telescope.binning", self.binning,
+                   f"must leave at least 8 binned pixels across the sensor {axis} ({n} px)")
+
+    @property
+    def pixel_pitch_um(self) -> float:
+        """Effective (binned) pixel size in micrometres."""
+        return self.pixel_size_um * self.binning
+
+    @property
+    def binned_px(self) -> tuple[int, int]:
+        """Sensor size in binned pixels (width, height)."""
+        return (self.sensor_px[0] // self.binning, self.sensor_px[1] // self.binning)
+
+
+@dataclass(frozen=True)
+class ObserverSpec:
+    """Ground observer: geodetic WGS84 latitude, longitude (east positive), altitude."""
+
+    latitude_deg: float = 51.50
+    longitude_deg: float = -2.55
+    altitude_m: float = 60.0
+
+    def validate(self) -> None:
+        require(-90 <= self.latitude_deg <= 90, "observer.latitude_deg", self.latitude_deg,
+               "degrees from -90 to 90")
+        require(-180 <= self.longitude_deg <= 360, "observer.longitude_deg", self.longitude_deg,
+               "degrees from -180 to 360 (east positive)")
+        require(-500 <= self.altitude_m <= 9000, "observer.altitude_m", self.altitude_m,
+               "metres from -500 to 9000")
+
+
+@dataclass(frozen=True)
+class OrbitSpec:
+    """The object's orbit (a TLE) and the moment of observation.
+
+    ``time = "auto"`` picks the highest-elevation moment within ``search_days`` after the
+    TLE epoch at which the object is above ``min_elevation_deg``, sunlit, and the
+    observer's sun is below ``max_sun_elevation_deg``. Otherwise ``time`` is an ISO 8601
+    UTC time (e.g. ``"2008-09-21T04:12:00Z"``).
+    """
+
+    tle: tuple[str, str] = ("", "")
+    time: str = "auto"
+    search_days: float = 3.0
+    min_elevation_deg: float = 10.0
+    max_sun_elevation_deg: float = -6.0
+
+    def validate(self) -> None:
+        from ..sim.geometry import parse_tle
+
+        parse_tle(*self.tle)
+        if self.time != "auto":
+            parse_utc(self.time, "orbit.time")
+        require(0 < self.search_days <= 30, "orbit.search_days", self.search_days,
+               "days, more than 0 and at most 30")
+        require(0 <= self.min_elevation_deg < 90, "orbit.min_elevation_deg",
+               self.min_elevation_deg, "degrees from 0 to below 90")
+        require(-90 <= self.max_sun_elevation_deg <= 90, "orbit.max_sun_elevation_deg",
+               self.max_sun_elevation_deg, "degrees from -90 to 90")
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """Cycles settings and the photometric scale.
+
+    ``resolution`` is the read-out region in binned pixels (default: the whole binned
+    sensor), centred on the optical axis. ``exposure`` is the value on the photometric
+    scale (1.0 = sensor full scale) that a white Lambertian plate facing the sun gets.
+    """
+
+    samples: int = 64
+    seed: int = 0
+    exposure: float = 0.5
+    resolution: tuple[int, int] | None = None
+
+    def validate(self, telescope: TelescopeSpec) -> None:
+        require(1 <= self.samples <= 65536, "render.samples", self.samples,
+               "an integer from 1 to 65536")
+        require(0 <= self.seed < 2**31, "render.seed", self.seed, "an integer from 0 to 2**31-1")
+        require(0 < self.exposure <= 100, "render.exposure", self.exposure,
+               "a number above 0 and at most 100 (1.0 = sensor full scale)")
+        if self.resolution is not None:
+            w, h = self.resolution
+            bw, bh = telescope.binned_px
+            require(8 <= w <= bw and 8 <= h <= bh, "render.resolution", list(self.resolution),
+                   f"[width, height] from 8 up to the binned sensor {bw} x {bh} "
+                   "(telescope.sensor_px / telescope.binning)")
+
+
+# Star-field fields that come from [telescope], not from a condition's [stars] table.
+_TELESCOPE_STAR_FIELDS = ("aperture_m", "focal_length_m", "pixel_pitch_um")
+DEFAULT_CONDITION = "nominal"
+
+
+@dataclass(frozen=True)
+class ConditionSpec:
+    """One named degradation condition: its PSF, halo, bloom and sensor.
+
+    The PSF is the ePSF built (Anderson's method, photutils) from star frames simulated
+    with ``stars`` (the telescope's aperture, focal length and pixel pitch are filled in
+    from ``[telescope]``), or the kernel in ``psf_file``, an ePSF FITS as written by
+    ``rsobench psf build``.
+    """
+
+    name: str = DEFAULT_CONDITION
+    psf_file: str | None = None
+    epsf_oversampling: int = 2
+    epsf_max_iters: int = 10
+    kernel_px: int = 25
+    sensor: SensorModel = field(default_factory=SensorModel)
+    stars: StarFieldSpec = field(default_factory=StarFieldSpec)
+
+    def validate(self, base_dir: Path) -> None:
+        prefix = f"conditions.{self.name}"
+        require(bool(_NAME_RE.match(self.name)), "conditions", self.name,
+               "condition names of lower-case letters, digits, '.', '_' and '-'")
+        require(self.epsf_oversampling in (1, 2, 3, 4), f"{prefix}.epsf_oversampling", self.epsf_oversampling,
+               "1, 2, 3 or 4 (2 rebuilt a known PSF best here)")
+        require(1 <= self.epsf_max_iters <= 100, f"{prefix}.epsf_max_iters", self.epsf_max_iters,
+               "an integer from 1 to 100")
+        require(self.kernel_px % 2 == 1 and 3 <= self.kernel_px <= 101, f"{prefix}.kernel_px", self.kernel_px,
+               "an odd integer from 3 to 101")
+        self.sensor.validate(prefix)
+        if self.psf_file is not None:
+            path = self.psf_path(base_dir)
+            require(path.is_file(), f"{prefix}.psf_file", self.psf_file, f"no such file: {path}")
+            return
+        try:
+            self.stars.validate()
+        except SpecError as exc:
+            raise SpecError(f"{prefix}.stars.{exc.field.removeprefix('psf.')}", exc.value, exc.allowed) from None
+
+    def psf_path(self, base_dir: Path) -> Path | None:
+        """Absolute path of ``psf_file`` (relative paths start at ``base_dir``)."""
+        if self.psf_file is None:
+            return None
+        path = Path(self.psf_file).expanduser()
+        return path if path.is_absolute() else (base_dir / path).resolve()
+
+
+@dataclass(frozen=True)
+class DatasetSpec:
+    """A whole dataset spec. Build it with :func:`load_spec` or :func:`spec_from_dict`."""
+
+    name: str
+    version: str
+    seed: int
+    description: str = ""
+    object: ObjectSpec = field(default_factory=ObjectSpec)
+    orientations: OrientationSpec = field(default_factory=OrientationSpec)
+    telescope: TelescopeSpec = field(default_factory=TelescopeSpec)
+    observer: ObserverSpec = field(default_factory=ObserverSpec)
+    orbit: OrbitSpec = field(default_factory=OrbitSpec)
+    render: RenderSpec = field(default_factory=RenderSpec)
+    splits: SplitSpec = field(default_factory=SplitSpec)
+    conditions: tuple[ConditionSpec, ...] = (ConditionSpec(),)
+    base_dir: Path = field(default=Path("."), compare=False, repr=False)
+
+    @property
+    def dataset_id(self) -> str:
+        """Folder name of the dataset: ``<name>-<version>``."""
+        return f"{self.name}-{self.version}"
+
+    @property
+    def resolution(self) -> tuple[int, int]:
+        """Image size (width, height) in pixels."""
+        return self.render.resolution or self.telescope.binned_px
+
+    @property
+    def model_path(self) -> Path | None:
+        """Absolute path of the user's model file, or None for the procedural ISS."""
+        if self.object.model == PROCEDURAL_ISS:
+            return None
+        return self.object.model_path(self.base_dir)
+
+    def resolved(self) -> dict:
+        """The resolved spec as plain JSON-able data (defaults filled in).
+
+        A user model is recorded by the path as written and the sha256 of its bytes, so
+        the hash changes when the file does and not when the folder moves.
+        """
+        data = {"spec_schema_version": SPEC_SCHEMA_VERSION}
+        for f in dataclasses.fields(self):
+            if f.name == "base_dir":
+                continue
+            value = getattr(self, f.name)
+            data[f.name] = _plain(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value)
+        data["render"]["resolution"] = list(self.resolution)
+        data["conditions"] = {c.name: self.resolved_condition(c) for c in self.conditions}
+        if self.model_path is not None:
+            data["object"]["model_sha256"] = sha256_file(self.model_path)
+        return data
+
+    def star_field(self, condition: ConditionSpec) -> StarFieldSpec:
+        """A condition's star-field simulation with the telescope's optics filled in."""
+        return dataclasses.replace(condition.stars, aperture_m=self.telescope.aperture_m,
+                                   focal_length_m=self.telescope.focal_length_m,
+                                   pixel_pitch_um=self.telescope.pixel_pitch_um)
+
+    def resolved_condition(self, condition: ConditionSpec) -> dict:
+        """A condition as plain data; a ``psf_file`` enters by its sha256, stars by their values."""
+        data = _plain(dataclasses.asdict(condition))
+        data.pop("name")
+        if condition.psf_file is not None:
+            data["psf_sha256"] = sha256_file(condition.psf_path(self.base_dir))
+            data.pop("stars")
+        else:
+            data["stars"] = _plain(dataclasses.asdict(self.star_field(condition)))
+        return data
+
+    def condition(self, name: str) -> ConditionSpec:
+        """The condition of that name."""
+        for c in self.conditions:
+            if c.name == name:
+                return c
+        raise SpecError("--condition", name, f"one of {', '.join(c.name for c in self.conditions)}")
+
+    def sha256(self) -> str:
+        """sha256 of the canonical (sorted-key, compact) JSON of :meth:`resolved`."""
+        return canonical_sha256(self.resolved())
+
+    def render_sha256(self) -> str:
+        """sha256 of the parts that determine the clean renders (not splits or metadata)."""
+        data = self.resolved()
+        keep = ("spec_schema_version", "object", "orientations", "telescope", "observer", "orbit", "render")
+        subset = {k: data[k] for k in keep}
+        subset["seed"] = data["seed"] if self.orientations.kind == "uniform" else None
+        return canonical_sha256(subset)
+
+
+def canonical_sha256(data: object) -> str:
+    """sha256 hex digest of sorted-key compact JSON."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def parse_utc(text: str, field_name: str) -> datetime:
+    """Parse an ISO 8601 UTC time; naive times are taken as UTC."""
+    try:
+        moment = datetime.fromisoformat(text.replace("Z", "+00:00"))
+    except (TypeError, ValueError):
+        raise SpecError(field_name, text, "'auto' or an ISO 8601 UTC time such as '2008-09-21T04:12:00Z'") from None
+    if moment.tzinfo is None:
+        moment = moment.replace(tzinfo=timezone.utc)
+    return moment.astimezone(timezone.utc)
+
+
+def _plain(value):
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
+
+
+# -- loading ---------------------------------------------------------------------------
+
+_SECTIONS = {
+    "object": ObjectSpec,
+    "orientations": OrientationSpec,
+    "telescope": TelescopeSpec,
+    "observer": ObserverSpec,
+    "orbit": OrbitSpec,
+    "render": RenderSpec,
+    "splits": SplitSpec,
+}
+_TOP_LEVEL = {"name": str, "version": str, "seed": int, "description": str}
+_CONDITION_KEYS = ("psf_file", "epsf_oversampling", "epsf_max_iters", "kernel_px")
+
+
+def load_spec(path: str | Path) -> DatasetSpec:
+    """Load and validate a dataset spec from a TOML file.
+
+    Raises
+    ------
+    SpecError
+        For a missing file, bad TOML, an unknown key or a value that is not allowed.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError("spec", str(path), "path of an existing TOML spec file (see datasets/)")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError("spec", str(path), f"valid TOML ({exc})") from None
+    return spec_from_dict(data, base_dir=path.parent.resolve())
+
+
+def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
+    """Build and validate a :class:`DatasetSpec` from parsed TOML data."""
+    allowed = sorted(set(_TOP_LEVEL) | set(_SECTIONS) | {"conditions"})
+    for key in data:
+        require(key in allowed, key, data[key], f"unknown key; allowed top-level keys: {', '.join(allowed)}")
+    kwargs = {}
+    for key, kind in _TOP_LEVEL.items():
+        if key in data:
+            kwargs[key] = _coerce(key, data[key], kind)
+        elif key != "description":
+            raise SpecError(key, None, f"required ({kind.__name__})")
+    for key, cls in _SECTIONS.items():
+        table = data.get(key, {})
+        require(isinstance(table, dict), key, table, "a TOML table")
+        kwargs[key] = _build_section(cls, key, table)
+    kwargs["conditions"] = _build_conditions(data.get("conditions", {DEFAULT_CONDITION: {}}))
+    spec = DatasetSpec(base_dir=base_dir, **kwargs)
+    require(bool(_NAME_RE.match(spec.name)), "name", spec.name,
+           "lower-case letters, digits, '.', '_' and '-', starting with a letter or digit")
+    require(bool(_SEMVER_RE.match(spec.version)), "version", spec.version,
+           "a semantic version MAJOR.MINOR.PATCH such as '1.0.0'")
+    require(0 <= spec.seed < 2**63, "seed", spec.seed, "an integer from 0 to 2**63-1")
+    spec.object.validate(base_dir)
+    spec.orientations.validate()
+    spec.telescope.validate()
+    spec.observer.validate()
+    spec.orbit.validate()
+    spec.render.validate(spec.telescope)
+    spec.splits.validate()
+    for condition in spec.conditions:
+        condition.validate(base_dir)
+    return spec
+
+
+def _build_conditions(tables) -> tuple[ConditionSpec, ...]:
+    require(isinstance(tables, dict) and len(tables) > 0, "conditions", tables,
+           "one or more tables [conditions.<name>]")
+    sensor_keys = [f.name for f in dataclasses.fields(SensorModel)]
+    star_keys = [f.name for f in dataclasses.fields(StarFieldSpec) if f.name not in _TELESCOPE_STAR_FIELDS]
+    conditions = []
+    for name, table in tables.items():
+        prefix = f"conditions.{name}"
+        require(isinstance(table, dict), prefix, table, "a TOML table")
+        table = dict(table)
+        stars = table.pop("stars", {})
+        require(isinstance(stars, dict), f"{prefix}.stars", stars, "a TOML table")
+        allowed = [*_CONDITION_KEYS, *sensor_keys, "stars"]
+        for key in table:
+            require(key in allowed, f"{prefix}.{key}", table[key],
+                   f"unknown key; allowed keys in [{prefix}]: {', '.join(allowed)}")
+        own = {k: v for k, v in table.items() if k in _CONDITION_KEYS}
+        sensor = {k: v for k, v in table.items() if k in sensor_keys}
+        for key in stars:
+            require(key in star_keys, f"{prefix}.stars.{key}", stars[key],
+                   f"unknown key; allowed keys in [{prefix}.stars]: {', '.join(star_keys)}"
+                   + ("; the optics come from [telescope]" if key in _TELESCOPE_STAR_FIELDS else ""))
+        conditions.append(ConditionSpec(
+            name=name,
+            **_section_kwargs(ConditionSpec, prefix, own, only=_CONDITION_KEYS),
+            sensor=_build_section(SensorModel, prefix, sensor),
+            stars=_build_section(StarFieldSpec, f"{prefix}.stars", stars),
+        ))
+    return tuple(conditions)
+
+
+def _section_kwargs(cls, section: str, table: dict, only=None) -> dict:
+    """Type-checked constructor arguments of ``cls`` from a TOML table."""
+    hints = typing.get_type_hints(cls)
+    names = list(only or (f.name for f in dataclasses.fields(cls)))
+    kwargs = {}
+    for key, value in table.items():
+        field_name = f"{section}.{key}"
+        require(key in names, field_name, value, f"unknown key; allowed keys in [{section}]: {', '.join(names)}")
+        kwargs[key] = _coerce(field_name, value, hints[key])
+    return kwargs
+
+
+def _build_section(cls, section: str, table: dict):
+    return cls(**_section_kwargs(cls, section, table))
+
+
+def _coerce(field_name: str, value, hint):
+    """Check ``value`` against a type hint (str, int, float, tuples, optionals)."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(field_name, value, inner[0])
+    if origin is tuple:
+        kind = args[0]
+        if field_name == "orientations.steps" and isinstance(value, int) and not isinstance(value, bool):
+            value = [value] * 3
+        if args[-1] is Ellipsis:
+            require(isinstance(value, list) and len(value) > 0, field_name, value,
+                   f"a non-empty list of {kind.__name__} values")
+        else:
+            require(isinstance(value, list) and len(value) == len(args), field_name, value,
+                   f"a list of {len(args)} {kind.__name__} values")
+        return tuple(_coerce(f"{field_name}[{i}]", v, kind) for i, v in enumerate(value))
+    if hint is float:
+        require(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, value, "a number")
+        return float(value)
+    if hint is int:
+        require(isinstance(value, int) and not isinstance(value, bool), field_name, value, "an integer")
+        return value
+    if hint is str:
+        require(isinstance(value, str), field_name, value, "a string")
+        return value
+    raise TypeError(f"unsupported type hint {hint!r} for {field_name}")

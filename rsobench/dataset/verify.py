@@ -1,0 +1,110 @@
+"""Checking a dataset copy (``rsobench verify``) and describing it (``rsobench info``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .layout import INDEX_FILE, MANIFEST_FILE, ROTATION_COLUMNS, load_index, load_manifest
+from ..files import sha256_file
+
+LABEL_TOL = 1e-9
+
+
+def verify(path: str | Path) -> list[str]:
+    """Re-hash every file against the manifest and check the index.
+
+    Returns
+    -------
+    list of str
+        One line per problem; empty when the dataset is whole and consistent.
+    """
+    folder = Path(path)
+    manifest = load_manifest(folder)
+    problems = []
+    files = manifest["files"]
+    for rel, expected in files.items():
+        file = folder / rel
+        if not file.is_file():
+            problems.append(f"missing file: {rel}")
+        elif sha256_file(file) != expected:
+            problems.append(f"changed file: {rel} (sha256 differs from the manifest)")
+    listed = set(files) | {MANIFEST_FILE}
+    for file in sorted(p for p in folder.rglob("*") if p.is_file()):
+        rel = file.relative_to(folder).as_posix()
+        if rel not in listed:
+            problems.append(f"unlisted file: {rel}")
+    if INDEX_FILE in files and (folder / INDEX_FILE).is_file():
+        problems += check_index(load_index(folder), manifest)
+    return problems
+
+
+def check_index(index, manifest: dict) -> list[str]:
+    """Consistency of the index with itself and the manifest (labels, groups, splits)."""
+    problems = []
+    files = manifest["files"]
+    for column in ("clean", "degraded"):
+        for rel, sha in zip(index[f"{column}_path"], index[f"{column}_sha256"]):
+            if files.get(rel) != sha:
+                problems.append(f"index row for {rel}: sha256 differs from the manifest")
+    conditions = set(manifest["conditions"])
+    if set(index.condition) != conditions:
+        problems.append(f"index conditions {sorted(set(index.condition))} differ from the manifest's {sorted(conditions)}")
+    per_sample = index.groupby("sample_id").condition.agg(["nunique", "size"])
+    if not ((per_sample["nunique"] == len(conditions)) & (per_sample["size"] == len(conditions))).all():
+        problems.append("index: not exactly one row per sample and condition")
+    rotation = index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)
+    r_cam_world = np.array(manifest["camera_rotation_world"])
+    expected = r_cam_world @ Rotation.from_euler("xyz", index[["euler_x", "euler_y", "euler_z"]].to_numpy()).as_matrix()
+    bad = np.abs(rotation - expected).max(axis=(1, 2)) > 1e-9
+    problems += [f"sample {s}: R differs from camera_rotation_world @ from_euler('xyz', euler)"
+                 for s in index.sample_id[bad]]
+    quat = index[["qx", "qy", "qz", "qw"]].to_numpy()
+    from_q = Rotation.from_quat(quat).as_matrix()
+    bad = (np.abs(from_q - rotation).max(axis=(1, 2)) > 1e-9) | (index.qw.to_numpy() < 0)
+    problems += [f"sample {s}: quaternion does not match R or has qw < 0" for s in index.sample_id[bad]]
+    for group, rows in index.groupby("rotation_group"):
+        mats = rotation[rows.index.to_numpy()]
+        if np.abs(mats - mats[0]).max() > 1e-6:
+            problems.append(f"rotation_group {group}: holds different rotations")
+    if manifest["splits"]["method"] == "grouped":
+        spread = index.groupby("rotation_group").split.nunique()
+        problems += [f"rotation_group {g}: in several splits of a grouped split" for g in spread.index[spread > 1]]
+    samples = index.drop_duplicates("sample_id")
+    counts = {name: int((samples.split == name).sum()) for name in ("train", "val", "test")}
+    counts["total"] = len(samples)
+    if counts != manifest["counts"]:
+        problems.append(f"split counts {counts} differ from the manifest's {manifest['counts']}")
+    return problems
+
+
+def dataset_card(path: str | Path) -> str:
+    """A short human-readable description of a dataset."""
+    folder = Path(path)
+    m = load_manifest(folder)
+    spec, geo, cam, dup = m["spec"], m["geometry"], m["camera"], m["duplicates"]
+    size = sum(p.stat().st_size for p in folder.rglob("*") if p.is_file())
+    orient = spec["orientations"]
+    orient_text = (f"euler-grid {'x'.join(map(str, orient['steps']))}" if orient["kind"] == "euler-grid"
+                   else f"uniform on SO(3), {orient['count']} rotations")
+    split_text = ", ".join(f"{k} {m['counts'][k]}" for k in ("train", "val", "test"))
+    flag = "  [FLAGGED: rotations leak across splits; for reproducing the paper only]" if m["splits"]["flagged"] else ""
+    lines = [
+        f"{m['dataset_id']}  (spec {m['spec_sha256'][:12]}, rsobench {m['rsobench_version']})",
+        f"  {spec.get('description', '')}".rstrip(),
+        f"  object       {spec['object']['model']}  ({m['model'].get('triangles', '?')} triangles)",
+        f"  orientations {orient_text}: {dup['samples']} samples, {dup['distinct_rotations']} distinct rotations",
+        f"  splits       {m['splits']['method']}: {split_text}{flag}",
+        f"  images       {cam['width']} x {cam['height']} px, {cam['pixel_scale_arcsec']:.3f} arcsec/px, "
+        f"{spec['render']['samples']} spp, exposure {spec['render']['exposure']}",
+        f"  geometry     {geo['time_utc']}: range {geo['range_m'] / 1e3:.1f} km, elevation "
+        f"{geo['elevation_deg']:.1f} deg, sun phase angle {geo['phase_angle_deg']:.1f} deg, "
+        f"object ~{geo['object_span_px']:.0f} px across",
+        *(f"  condition    {name}: ePSF FWHM {c['psf'].get('fwhm_px', float('nan')):.2f} px "
+          f"({c['psf'].get('n_stars', '?')} stars, {c['psf']['source']}), median noise sigma "
+          f"{c['noise_sigma_true_median']:.2e}" for name, c in m["conditions"].items()),
+        f"  files        {len(m['files'])} listed, {size / 1e6:.1f} MB on disk",
+    ]
+    return "\n".join(line for line in lines if line.strip())

@@ -1,0 +1,66 @@
+"""Metrics against scikit-image and independent formulas."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+from skimage.metrics import mean_squared_error, peak_signal_noise_ratio, structural_similarity
+
+from rsobench.bench.metrics import (angular_error, footprint, image_metrics, mse, paper_psnr, psnr, rotation_mse, ssim,
+                              summarize)
+
+
+@pytest.fixture
+def pair():
+    rng = np.random.default_rng(3)
+    truth = np.zeros((135, 240))
+    truth[50:80, 100:140] = rng.random((30, 40)) * 0.6
+    estimate = np.clip(truth + rng.normal(0, 0.02, truth.shape), 0, 1)
+    return estimate, truth
+
+
+def test_metrics_match_scikit_image(pair):
+    estimate, truth = pair
+    assert mse(estimate, truth) == pytest.approx(mean_squared_error(truth, estimate), rel=1e-12)
+    assert psnr(estimate, truth) == pytest.approx(peak_signal_noise_ratio(truth, estimate, data_range=1), rel=1e-12)
+    expected = structural_similarity(truth, estimate, data_range=1, gaussian_weights=True, sigma=1.5,
+                                     use_sample_covariance=False)
+    assert ssim(estimate, truth) == pytest.approx(expected, rel=1e-12)
+    assert ssim(truth, truth) == pytest.approx(1.0)
+
+
+def test_footprint_scores_are_harsher(pair):
+    from scipy.ndimage import gaussian_filter
+
+    _, truth = pair
+    estimate = gaussian_filter(truth, 1.5)      # a blur: the black sky stays right
+    mask = footprint(truth)
+    assert mask[60, 120] and not mask[5, 5]
+    row = image_metrics(estimate, truth)
+    assert row["mse_footprint"] > row["mse"] and row["ssim_footprint"] < row["ssim"]
+    assert row["mse_footprint"] == pytest.approx(((estimate - truth)[mask] ** 2).mean())
+
+
+def test_paper_psnr_relation():
+    # the paper's 79.9 dB at MSE 8.36e-4 is a peak of 255 on [0, 1] images
+    assert paper_psnr(8.36e-4) == pytest.approx(78.9, abs=0.05)
+    assert paper_psnr(8.36e-4) - 10 * np.log10(1 / 8.36e-4) == pytest.approx(20 * np.log10(255))
+
+
+def test_rotation_metrics_against_scipy():
+    a = Rotation.random(50, random_state=1)
+    b = Rotation.random(50, random_state=2)
+    np.testing.assert_allclose(angular_error(a.as_matrix(), b.as_matrix()), (a.inv() * b).magnitude(), atol=1e-7)
+    np.testing.assert_allclose(angular_error(a.as_matrix(), a.as_matrix()), 0, atol=1e-7)
+    flip = Rotation.from_rotvec([0, 0, np.pi]).as_matrix()
+    assert angular_error(flip, np.eye(3))[0] == pytest.approx(np.pi)
+    np.testing.assert_allclose(rotation_mse(a.as_matrix(), b.as_matrix()),
+                               ((a.as_matrix() - b.as_matrix()) ** 2).reshape(50, 9).mean(axis=1))
+
+
+def test_summarize_and_shape_errors():
+    s = summarize([1.0, 2.0, 3.0, 4.0, np.nan])
+    assert s["n"] == 4 and s["median"] == 2.5 and s["q1"] == 1.75 and s["q3"] == 3.25
+    with pytest.raises(ValueError, match="shape"):
+        mse(np.zeros((3, 3)), np.zeros((3, 4)))

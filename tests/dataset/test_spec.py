@@ -1,0 +1,121 @@
+"""Spec loading and validation: every error names the field, the value and what is allowed."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from rsobench.errors import SpecError
+from rsobench.dataset.spec import load_spec, spec_from_dict
+
+from conftest import DATASETS, spec_dict
+
+
+@pytest.mark.parametrize("name", ["iss-tiny", "iss-small", "iss-paper", "iss-paper-random"])
+def test_shipped_specs_load(name):
+    spec = load_spec(DATASETS / f"{name}.toml")
+    assert spec.name == name
+    assert spec.resolution == (240, 135)
+    assert len(spec.sha256()) == 64
+
+
+def test_shipped_spec_sizes():
+    assert load_spec(DATASETS / "iss-paper.toml").orientations.size == 13824
+    assert load_spec(DATASETS / "iss-tiny.toml").orientations.size <= 32
+    assert 300 <= load_spec(DATASETS / "iss-small.toml").orientations.size <= 1000
+
+
+def test_hash_is_canonical_and_sensitive(tmp_path):
+    data = spec_dict()
+    a = spec_from_dict(data)
+    reordered = dict(reversed(list(data.items())))
+    assert spec_from_dict(reordered).sha256() == a.sha256()
+    changed = copy.deepcopy(data)
+    changed["render"]["samples"] = 17
+    assert spec_from_dict(changed).sha256() != a.sha256()
+    # splits and name change the dataset but not the renders
+    split = copy.deepcopy(data)
+    split["splits"]["method"] = "random"
+    assert spec_from_dict(split).sha256() != a.sha256()
+    assert spec_from_dict(split).render_sha256() == a.render_sha256()
+
+
+def _error(mutate) -> SpecError:
+    data = spec_dict()
+    mutate(data)
+    with pytest.raises(SpecError) as info:
+        spec_from_dict(data)
+    return info.value
+
+
+def test_unknown_key_rejected():
+    err = _error(lambda d: d["render"].update(smaples=8))
+    assert err.field == "render.smaples"
+    assert "unknown key" in str(err) and "samples" in str(err)
+    err = _error(lambda d: d.update(colour="red"))
+    assert err.field == "colour"
+
+
+@pytest.mark.parametrize("mutate, field", [
+    (lambda d: d["render"].update(samples=0), "render.samples"),
+    (lambda d: d["render"].update(samples="many"), "render.samples"),
+    (lambda d: d["render"].update(samples=True), "render.samples"),
+    (lambda d: d.update(version="1.0"), "version"),
+    (lambda d: d.update(name="ISS Tiny"), "name"),
+    (lambda d: d["observer"].update(latitude_deg=95.0), "observer.latitude_deg"),
+    (lambda d: d["orientations"].update(kind="spiral"), "orientations.kind"),
+    (lambda d: d["orientations"].update(steps=[4, 4]), "orientations.steps"),
+    (lambda d: d["splits"].update(train=0.9), "splits"),
+    (lambda d: d["splits"].update(method="stratified"), "splits.method"),
+    (lambda d: d["telescope"].update(sensor_px=[1920]), "telescope.sensor_px"),
+    (lambda d: d["render"].update(resolution=[4000, 135]), "render.resolution"),
+    (lambda d: d["orbit"].update(time="yesterday"), "orbit.time"),
+    (lambda d: d.pop("seed"), "seed"),
+])
+def test_bad_values_name_the_field(mutate, field):
+    err = _error(mutate)
+    assert err.field == field
+    assert field in str(err)
+
+
+def test_bad_tle_checksum():
+    def flip_checksum(d):
+        line = d["orbit"]["tle"][1]
+        d["orbit"]["tle"][1] = line[:-1] + str((int(line[-1]) + 1) % 10)
+    err = _error(flip_checksum)
+    assert err.field == "orbit.tle[1]"
+    assert "checksum" in str(err)
+
+
+def test_bad_tle_line():
+    err = _error(lambda d: d["orbit"]["tle"].__setitem__(0, "1 25544U garbage"))
+    assert err.field == "orbit.tle[0]"
+
+
+def test_missing_model_file(tmp_path):
+    err = _error(lambda d: d["object"].update(model="no/such/station.glb"))
+    assert err.field == "object.model"
+    assert "no such file" in str(err)
+    (tmp_path / "station.fbx").write_text("x")
+    err = _error(lambda d: d["object"].update(model=str(tmp_path / "station.fbx")))
+    assert err.field == "object.model" and ".obj" in str(err)
+
+
+def test_model_file_hash_in_spec(tmp_path):
+    model = tmp_path / "plate.obj"
+    model.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    data = spec_dict()
+    data["object"]["model"] = "plate.obj"
+    spec = spec_from_dict(data, base_dir=tmp_path)
+    assert spec.model_path == model
+    first = spec.sha256()
+    model.write_text("v 0 0 0\nv 2 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert spec_from_dict(data, base_dir=tmp_path).sha256() != first
+
+
+def test_bad_toml(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text("name = \n")
+    with pytest.raises(SpecError, match="valid TOML"):
+        load_spec(path)

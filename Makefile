@@ -16,11 +16,13 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 DEMO_DATASET := data/iss-small-1.0.0
-BASELINES := none arnoldi-tikhonov hgmres gk-tikhonov
+RECOVERY := none arnoldi-tikhonov hgmres gk-tikhonov
+POSE := random
 
 demo: $(STAMP)
 	$(BIN)/rsobench generate --out data
-	for method in $(BASELINES); do $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
+	for method in $(RECOVERY); do $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
+	for method in $(POSE); do $(BIN)/rsobench evaluate $$method --recovery none --dataset $(DEMO_DATASET) --out results || exit 1; done
 	$(BIN)/rsobench leaderboard --results results --out results/leaderboard
 
 test: $(STAMP)
@@ -31,6 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_degrade.py
 	$(BIN)/python benchmarks/bench_psf.py
 	$(BIN)/python benchmarks/bench_deconvolution.py
+	$(BIN)/python benchmarks/bench_import.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -18,14 +18,27 @@ DEFAULT_SPEC = "iss-small"
 
 
 def spec_search_path() -> list[Path]:
-    """Folders searched for ``<name>.toml`` when ``--spec`` is a name, not a file."""
+    """Folders searched for ``<name>.toml`` before the shipped specs, when ``--spec`` is a name.
+
+    The folders in ``$RSOBENCH_SPECS`` (separated by ``os.pathsep``), then ``./datasets``.
+    """
     folders = [Path(p) for p in os.environ.get("RSOBENCH_SPECS", "").split(os.pathsep) if p]
-    folders += [Path.cwd() / "datasets", Path(__file__).resolve().parent.parent / "datasets"]
+    folders.append(Path.cwd() / "datasets")
     return folders
 
 
 def find_spec(name_or_path: str) -> Path:
-    """Resolve ``--spec``: a TOML file path, or the name of a shipped spec (``iss-small``)."""
+    """Resolve ``--spec``: a TOML file path, or a spec name (``iss-small``).
+
+    A name is looked up in :func:`spec_search_path`, then among the shipped specs.
+
+    Raises
+    ------
+    SpecError
+        When it is neither a file nor a known name; the error lists the names.
+    """
+    from .config import shipped_file, shipped_names
+
     path = Path(name_or_path)
     if path.is_file():
         return path
@@ -33,8 +46,12 @@ def find_spec(name_or_path: str) -> Path:
         candidate = folder / f"{name_or_path}.toml"
         if candidate.is_file():
             return candidate
-    shipped = sorted({p.stem for f in spec_search_path() if f.is_dir() for p in f.glob("*.toml")})
-    raise SpecError("--spec", name_or_path, f"a TOML file or a shipped spec name ({', '.join(shipped) or 'none found'})")
+    shipped = shipped_names("datasets")
+    if name_or_path in shipped:
+        return shipped_file("datasets", name_or_path)
+    found = {p.stem for f in spec_search_path() if f.is_dir() for p in f.glob("*.toml")}
+    names = sorted(found | set(shipped))
+    raise SpecError("--spec", name_or_path, f"a TOML file or a shipped spec name ({', '.join(names) or 'none found'})")
 
 
 def _generate(args) -> int:
@@ -73,7 +90,7 @@ def _preview(args) -> int:
 
 
 def _psf_simulate(args) -> int:
-    from .sim.psf import simulate_star_frames
+    from .sim.stars import simulate_star_frames
     from .dataset.spec import load_spec
 
     spec = load_spec(find_spec(args.spec))
@@ -84,7 +101,7 @@ def _psf_simulate(args) -> int:
 
 
 def _psf_build(args) -> int:
-    from .sim.psf import build_epsf, write_psf_fits
+    from .sim.epsf import build_epsf, write_psf_fits
 
     if args.kernel_px % 2 == 0:
         raise SpecError("--kernel-px", args.kernel_px, "an odd number of pixels")
@@ -98,7 +115,7 @@ def _psf_build(args) -> int:
     return 0
 
 
-def parse_params(items: list[str]) -> dict:
+def parse_params(items: list[str], option: str = "--param") -> dict:
     """``key=value`` pairs; values are read as TOML (numbers, booleans, strings, lists)."""
     import tomllib
 
@@ -106,7 +123,7 @@ def parse_params(items: list[str]) -> dict:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or not key.strip():
-            raise SpecError("--param", item, "key=value, e.g. iterations=10")
+            raise SpecError(option, item, "key=value, e.g. iterations=10")
         try:
             params[key.strip()] = tomllib.loads(f"v = {value}")["v"]
         except tomllib.TOMLDecodeError:
@@ -119,15 +136,25 @@ def _evaluate(args) -> int:
 
     result = evaluate(args.method, args.dataset, split=args.split, condition=args.condition,
                       params=parse_params(args.param), out=args.out, batch_size=args.batch_size,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, recovery=args.recovery,
+                      recovery_params=parse_params(args.recovery_param, "--recovery-param"),
+                      noise=args.noise, kernel=args.kernel)
     r = result.record
     m = r["metrics"]
-    print(f"{r['method']['label']} on {r['dataset']['dataset_id']} ({r['condition']}, {r['split']}, "
-          f"{r['samples']} images): MSE {m['mse']['mean']:.3e}, PSNR {m['psnr']['mean']:.2f} dB, "
-          f"SSIM {m['ssim']['mean']:.4f}; footprint MSE {m['mse_footprint']['mean']:.3e}, "
-          f"SSIM {m['ssim_footprint']['mean']:.4f}; {1e3 * r['seconds_per_image']:.1f} ms/image")
-    if r.get("discrepancy_not_met"):
-        print(f"  discrepancy principle not met for {r['discrepancy_not_met']} images (see the per-sample results)")
+    where = f"on {r['dataset']['dataset_id']} ({r['condition']}, {r['split']}, {r['samples']} images"
+    failed = f", {r['failed']} failed" if r["failed"] else ""
+    if r["task"] == "recovery":
+        print(f"{r['method']['label']} {where}{failed}): MSE {m['mse']['mean']:.3e}, PSNR {m['psnr']['mean']:.2f} dB, "
+              f"SSIM {m['ssim']['mean']:.4f}; footprint MSE {m['mse_footprint']['mean']:.3e}, "
+              f"SSIM {m['ssim_footprint']['mean']:.4f}; {1e3 * r['seconds_per_image']:.1f} ms/image")
+        if r.get("discrepancy_not_met"):
+            print(f"  discrepancy principle not met for {r['discrepancy_not_met']} images "
+                  "(see the per-sample results)")
+    else:
+        a = m["angular_error"]
+        print(f"{r['method']['label']} after {r['recovery']['label']} {where}{failed}): angular error mean "
+              f"{a['mean']:.3f} rad (std {a['std']:.3f}), median {a['median']:.3f}, within 30 deg "
+              f"{100 * a['acc_30deg']:.0f}%; rotation MSE {m['rotation_mse']['mean']:.4f}")
     print(f"record: {result.record_path}")
     return 0
 
@@ -140,6 +167,43 @@ def _leaderboard(args) -> int:
         raise SpecError("--results", args.results, "a folder holding records written by rsobench evaluate")
     print(text)
     print(f"tables and plots in {args.out}")
+    return 0
+
+
+def format_param(value) -> str:
+    """A parameter value as ``--param`` reads it back (TOML: ``true``, ``1.01``, ``float32``)."""
+    import json
+
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return value if value and all(c.isalnum() or c in "._-" for c in value) else json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(json.dumps(v) if isinstance(v, str) else format_param(v) for v in value) + "]"
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _list(args) -> int:
+    from .config import load_toml, shipped_file, shipped_names
+
+    rows = []
+    if args.what == "specs":
+        for name in shipped_names("datasets"):
+            data = load_toml(shipped_file("datasets", name), "spec")
+            rows.append((name, str(data.get("description", ""))))
+    else:
+        from .methods.registry import available_methods, baseline_params, method_class
+
+        for name in available_methods():
+            try:
+                task = getattr(method_class(name), "task", "recovery")
+                params = " ".join(f"{k}={format_param(v)}" for k, v in baseline_params(name).items())
+            except RsobenchError as exc:
+                task, params = "?", f"(unavailable: {exc})"
+            rows.append((name, f"{task:<8}  {params}".rstrip()))
+    width = max((len(name) for name, _ in rows), default=0)
+    for name, text in rows:
+        print(f"{name:<{width}}  {text}".rstrip())
     return 0
 
 
@@ -162,7 +226,7 @@ def build_parser() -> argparse.ArgumentParser:
                          description="Render a dataset from a spec into OUT/<name>-<version>; "
                                      "re-running resumes where a run stopped.")
     gen.add_argument("--spec", default=DEFAULT_SPEC,
-                     help="spec TOML file, or the name of a shipped spec (iss-tiny, iss-small, iss-paper)")
+                     help="spec TOML file, or the name of a shipped spec (rsobench list specs)")
     gen.add_argument("--out", default="data", help="parent folder of datasets")
     gen.add_argument("--workers", type=int, default=1,
                      help="worker processes of the local dask cluster (each keeps one Blender scene)")
@@ -177,20 +241,37 @@ def build_parser() -> argparse.ArgumentParser:
     ver.add_argument("path", help="dataset folder")
     ver.set_defaults(run=_verify)
 
+    lst = sub.add_parser("list", formatter_class=fmt, help="list the shipped specs or the methods",
+                         description="specs: each shipped spec's name and description; methods: each "
+                                     "method's name, task and default parameters (key=value).")
+    lst.add_argument("what", choices=["specs", "methods"], help="what to list")
+    lst.set_defaults(run=_list)
+
     info = sub.add_parser("info", formatter_class=fmt, help="print a short dataset card")
     info.add_argument("path", help="dataset folder")
     info.set_defaults(run=_info)
 
-    ev = sub.add_parser("evaluate", formatter_class=fmt, help="score a recovery method on a dataset split",
-                        description="Restore a split's degraded images with a method, score them against "
-                                    "the clean images, write per-sample results and a record.")
-    ev.add_argument("method", help="none, arnoldi-tikhonov, hgmres, gk-tikhonov, a registered name, or module:Class")
+    ev = sub.add_parser("evaluate", formatter_class=fmt, help="score a recovery or pose method on a dataset split",
+                        description="Run a recovery method on a split's degraded images (scored against the "
+                                    "clean images), or a pose method on a recovery method's output (scored "
+                                    "against the rotation labels); write per-sample results and a record.")
+    ev.add_argument("method", help="recovery: none, arnoldi-tikhonov, hgmres, gk-tikhonov; pose: random; "
+                                   "a registered name, or module:Class (rsobench list methods)")
     ev.add_argument("--dataset", required=True, help="dataset folder")
     ev.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to score")
     ev.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")
     ev.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                     help="method parameter over the baseline's defaults (repeatable), e.g. iterations=10")
-    ev.add_argument("--out", default="results", help="results folder")
+    ev.add_argument("--recovery", default="none",
+                    help="pose methods: the recovery method whose output they see (none: the degraded images)")
+    ev.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
+                    help="parameter of the --recovery method (repeatable)")
+    ev.add_argument("--noise", default="estimated", choices=["estimated", "oracle"],
+                    help="noise figure recovery methods get: estimated from the degraded frame and the sensor "
+                         "model, or the true one (an oracle)")
+    ev.add_argument("--kernel", default="epsf", choices=["epsf", "effective"],
+                    help="deconvolution kernel: the condition's ePSF, or the ePSF with the halo (an oracle)")
+    ev.add_argument("--out", default="results", help="results folder (records and the restored-image store)")
     ev.add_argument("--batch-size", type=int, default=8, help="images per restore call")
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(run=_evaluate)

@@ -1,4 +1,4 @@
-"""File helpers shared by every stage: sha256 of a file, and atomic writes.
+"""File helpers shared by every stage: sha256 of a file or of canonical JSON, and atomic writes.
 
 Every file rsobench writes goes to ``<name>.tmp`` first and is renamed into place, so a
 run killed at any moment leaves no broken file (only ``*.tmp`` files, which the next run
@@ -23,6 +23,12 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
         while block := f.read(chunk):
             digest.update(block)
     return digest.hexdigest()
+
+
+def canonical_sha256(data: object) -> str:
+    """sha256 hex digest of sorted-key compact JSON (the identity of specs, parameters, keys)."""
+    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def atomic_write(path: str | Path, write: Callable[[Path], object]) -> None:

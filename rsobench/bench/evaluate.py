@@ -1,50 +1,44 @@
 """Scoring a method on a dataset split: per-sample results and one record.
 
-``evaluate`` restores the split's degraded images under one condition with a recovery
-method, scores them against the clean images (:mod:`rsobench.bench.metrics`), and writes under
-``<out>/<dataset_id>/<condition>/<split>/``:
+``evaluate`` serves both tasks (see :mod:`rsobench.bench.records` for where results go):
 
-- ``<label>.parquet``: one row per sample (metrics, time share, the method's per-image
-  info such as the regularization parameter and whether the discrepancy principle was met);
-- ``<label>.json``: the record (schema version, dataset name/version/spec hash, method
-  name and parameters, metric summaries, time per image, hardware, rsobench version, git
-  commit);
-- ``<label>.examples.npz``: degraded, restored and clean images of the best and worst
-  sample per metric, for the leaderboard's figures.
+- a **recovery** method restores the split's degraded images under one condition (through
+  the restored-image store, :mod:`rsobench.methods.store`, which keeps them for later
+  use) and is scored against the clean images (:mod:`rsobench.bench.metrics`): MSE,
+  PSNR, SSIM on the whole frame and on the object's footprint;
+- a **pose** method predicts rotations from the output of a recovery method
+  (``recovery``, default ``none``: the degraded images), and is scored against the
+  label of record ``R`` (geodesic angular error, rotation-matrix MSE, SPEED+ score). The
+  recovery run is evaluated first if its record is missing, and the pose record names it.
 
-``label`` is the method name, with a short hash of the parameters when they differ from
-the baseline's defaults. Methods never read the spec; the leaderboard never re-runs a method.
+An image whose output is non-finite, of the wrong shape or (pose) not a rotation is a
+failure: ``failed = true`` in its row, no metrics, counted in the record's ``failed``.
+Summaries say over how many images they were taken (``n``). Methods never read the spec;
+the leaderboard never re-runs a method.
 """
 
 from __future__ import annotations
 
-import json
-import os
-import platform
-import subprocess
 import time
-import warnings
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tqdm.auto import tqdm
 
-from . import __version__
-from .data import load_images
-from .dataset import load_index, load_manifest, write_json_atomic, write_parquet_atomic
-from .errors import SpecError
-from .methods import BUILTIN, baseline_params, get_method
-from .metrics import image_metrics, summarize
-from .psf import read_psf_kernel
-from .spec import canonical_sha256
-from .tasks import psf_relpath
+from ..dataset.layout import ROTATION_COLUMNS, load_images
+from ..errors import SpecError
+from ..files import sha256_file, write_npz, write_parquet
+from ..methods.base import method_task
+from ..methods.registry import get_method
+from ..methods.store import check_run_options, method_label, restored_images, split_rows
+from .metrics import (angular_error, check_rotations, image_metrics, pose_summary, rotation_mse,
+                      speed_orientation_score, summarize)
+from .records import load_record, new_record, record_path, split_dir, write_record
 
-RECORD_SCHEMA_VERSION = 1
-SUMMARY_METRICS = ("mse", "psnr", "ssim", "mse_footprint", "psnr_footprint", "ssim_footprint")
-EXAMPLE_METRICS = {"mse": "min", "psnr": "max", "ssim": "max"}   # which end is best
+RECOVERY_METRICS = ("mse", "psnr", "ssim", "mse_footprint", "psnr_footprint", "ssim_footprint")
+EXAMPLE_METRIC = "mse_footprint"      # best and worst examples by the object's MSE
+PRED_COLUMNS = [f"{c}_pred" for c in ROTATION_COLUMNS]
 
 
 @dataclass(frozen=True)
@@ -56,25 +50,16 @@ class EvaluateResult:
     samples_path: Path
 
 
-def method_label(name: str, params: dict | None) -> str:
-    """File label of a run: the method name, plus a hash of the parameters given when they
-    change the defaults."""
-    base = name.replace(":", "-")
-    defaults = baseline_params(name) if name in BUILTIN else {}
-    if not params or {**defaults, **params} == defaults:
-        return base
-    return f"{base}-{canonical_sha256(params)[:8]}"
-
-
 def evaluate(method: str, dataset: str | Path, split: str = "test", condition: str | None = None,
              params: dict | None = None, out: str | Path = "results", batch_size: int = 8,
-             progress: bool = True) -> EvaluateResult:
-    """Restore a split's degraded images with a recovery method and score them.
+             progress: bool = True, recovery: str = "none", recovery_params: dict | None = None,
+             noise: str = "estimated", kernel: str = "epsf") -> EvaluateResult:
+    """Score a recovery or pose method on one split of a dataset.
 
     Parameters
     ----------
     method : str
-        A registered name (``none``, ``gk-tikhonov``, ...) or ``module:Class``.
+        A registered name (``none``, ``gk-tikhonov``, ``random``, ...) or ``module:Class``.
     dataset : path
         A finished dataset folder.
     split : {"train", "val", "test"}
@@ -83,142 +68,143 @@ def evaluate(method: str, dataset: str | Path, split: str = "test", condition: s
     params : dict, optional
         Method parameters, over the baseline's defaults.
     out : path
-        Results folder.
+        Results folder (records, per-sample results, the restored-image store).
     batch_size : int
         Images per ``restore`` call.
+    recovery, recovery_params : str, dict
+        Pose methods only: the recovery method whose output the pose method sees.
+    noise : {"estimated", "oracle"}
+        The noise figure recovery methods get (see :mod:`rsobench.methods.store`).
+    kernel : {"epsf", "effective"}
+        The deconvolution kernel recovery methods get.
     """
-    folder = Path(dataset)
-    manifest = load_manifest(folder)
-    condition = condition or next(iter(manifest["conditions"]))
-    index = load_index(folder, condition)
-    if split not in ("train", "val", "test"):
-        raise SpecError("--split", split, "one of train, val, test")
-    rows = index[index.split == split].reset_index(drop=True)
-    if rows.empty:
-        raise SpecError("--split", split, f"a split with samples (this dataset has {manifest['counts']})")
-    if batch_size < 1:
-        raise SpecError("--batch-size", batch_size, "an integer of at least 1")
+    check_run_options(split, noise, kernel, batch_size)
     instance = get_method(method, **(params or {}))
-    psf = read_psf_kernel(folder / psf_relpath(condition))
+    if method_task(instance, method) == "recovery":
+        if recovery != "none" or recovery_params:
+            raise SpecError("--recovery", recovery, "only with a pose method (this is a recovery method)")
+        return _evaluate_recovery(method, instance, dataset, split, condition, params, out, batch_size, progress,
+                                  noise, kernel)
+    return _evaluate_pose(method, instance, dataset, split, condition, params, out, batch_size, progress,
+                          recovery, recovery_params or {}, noise, kernel)
 
-    results, seconds = [], 0.0
+
+def _evaluate_recovery(method, instance, dataset, split, condition, params, out, batch_size, progress,
+                       noise, kernel) -> EvaluateResult:
     wall = time.perf_counter()
-    bar = tqdm(total=len(rows), desc=f"{method} on {manifest['dataset_id']} {condition}/{split}",
-               unit="image", disable=not progress, dynamic_ncols=True)
-    try:
-        for start in range(0, len(rows), batch_size):
-            batch = rows.iloc[start:start + batch_size]
-            degraded = load_images(folder, batch.degraded_path).astype(np.float64)
-            clean = load_images(folder, batch.clean_path)
-            t0 = time.perf_counter()
-            with warnings.catch_warnings():
-                # per-image flags (e.g. discrepancy_met) go into the results and the record
-                warnings.simplefilter("ignore", RuntimeWarning)
-                restored = np.asarray(instance.restore(degraded, psf, batch.noise_sigma.to_numpy()))
-            elapsed = time.perf_counter() - t0
-            seconds += elapsed
-            if restored.shape != degraded.shape:
-                raise SpecError("restore", f"shape {restored.shape}", f"the input shape {degraded.shape}")
-            info = getattr(instance, "last_info", {}) or {}
-            for k, (row, est, truth) in enumerate(zip(batch.itertuples(), restored, clean)):
-                result = {"sample_id": int(row.sample_id), "rotation_group": int(row.rotation_group),
-                          "noise_scale": float(row.noise_scale), **image_metrics(est, truth),
-                          "seconds": elapsed / len(batch)}
-                result.update({key: _scalar(values[k]) for key, values in info.items()})
-                results.append(result)
-            bar.update(len(batch))
-    finally:
-        bar.close()
-    wall = time.perf_counter() - wall
-    table = pd.DataFrame(results)
+    folder = Path(dataset)
+    manifest, condition, rows = split_rows(folder, condition, split)
+    restored = restored_images(folder, method, split, condition, params, out, noise, kernel, batch_size, progress)
+    clean = load_images(folder, rows.clean_path)
+    table = rows[["sample_id", "rotation_group", "noise_scale", "noise_sigma_true"]].copy()
+    table = table.merge(restored.samples, on="sample_id", how="left", validate="one_to_one")
+    scores = [image_metrics(est, truth) if not failed else {}
+              for est, truth, failed in zip(restored.images, clean, table.failed)]
+    table = pd.concat([table, pd.DataFrame(scores, index=table.index)], axis=1)
+    for name in RECOVERY_METRICS:
+        if name not in table:
+            table[name] = np.nan
+
+    label = restored.entry["label"]
+    path = record_path(out, manifest["dataset_id"], condition, split, "recovery", label)
+    samples_path = path.with_suffix(".parquet")
+    write_parquet(samples_path, table)
+    _write_examples(path.with_name(f"{label}.examples.npz"), table, rows, restored.images, clean, folder)
+    record = new_record(manifest, condition, split, "recovery", method, label, instance)
+    record.update({
+        "inputs": {"noise": noise, "kernel": kernel},
+        "metrics": {name: summarize(table[name]) for name in RECOVERY_METRICS},
+        "samples": len(table),
+        "failed": int(table.failed.sum()),
+        "discrepancy_not_met": (int((~table.discrepancy_met.astype(bool) & ~table.failed).sum())
+                                if "discrepancy_met" in table else None),
+        "seconds_per_image": restored.entry["seconds_per_image"],
+        "wall_seconds": time.perf_counter() - wall,
+        "restored": {"entry": restored.folder.relative_to(split_dir(out, manifest["dataset_id"], condition, split))
+                     .as_posix(), "images_sha256": restored.sha256, "key_sha256": restored.entry["key_sha256"],
+                     "computed_now": restored.computed},
+        "results_file": samples_path.name,
+    })
+    write_record(path, record)
+    return EvaluateResult(record, path, samples_path)
+
+
+def _evaluate_pose(method, instance, dataset, split, condition, params, out, batch_size, progress,
+                   recovery, recovery_params, noise, kernel) -> EvaluateResult:
+    wall = time.perf_counter()
+    folder = Path(dataset)
+    manifest, condition, rows = split_rows(folder, condition, split)
+    restored = restored_images(folder, recovery, split, condition, recovery_params, out, noise, kernel,
+                               batch_size, progress)
+    upstream_path = record_path(out, manifest["dataset_id"], condition, split, "recovery", restored.entry["label"])
+    upstream = load_record(upstream_path) if upstream_path.is_file() else None
+    if upstream is None or upstream.get("restored", {}).get("images_sha256") != restored.sha256:
+        upstream = _evaluate_recovery(recovery, get_method(recovery, task="recovery", **recovery_params), folder,
+                                      split, condition, recovery_params, out, batch_size, progress, noise,
+                                      kernel).record
+
+    usable = ~restored.samples.failed.to_numpy(bool)
+    n = len(rows)
+    predicted = np.full((n, 3, 3), np.nan)
+    failure = np.where(usable, "", "recovery failed").astype(object)
+    t0 = time.perf_counter()
+    output = np.asarray(instance.predict(restored.images[usable]), dtype=np.float64) if usable.any() else None
+    seconds = time.perf_counter() - t0
+    if output is not None:
+        if output.shape != (int(usable.sum()), 3, 3):
+            failure[usable] = f"predict returned shape {output.shape}, expected ({int(usable.sum())}, 3, 3)"
+        else:
+            predicted[usable] = output
+            for k in np.flatnonzero(usable):
+                try:
+                    check_rotations(predicted[k])
+                except SpecError as exc:
+                    failure[k] = f"not a rotation ({exc.value})"
+    failed = failure != ""
+    truth = rows[ROTATION_COLUMNS].to_numpy(np.float64).reshape(-1, 3, 3)
+    table = rows[["sample_id", "rotation_group"]].copy()
+    table["failed"], table["failure"] = failed, failure.astype(str)
+    for name, fn in (("angular_error", angular_error), ("rotation_mse", rotation_mse),
+                     ("speed_score", speed_orientation_score)):
+        values = np.full(n, np.nan)
+        if (~failed).any():
+            values[~failed] = fn(predicted[~failed], truth[~failed])
+        table[name] = values
+    table[PRED_COLUMNS] = predicted.reshape(n, 9)
 
     label = method_label(method, params)
-    target = Path(out) / manifest["dataset_id"] / condition / split
-    target.mkdir(parents=True, exist_ok=True)
-    samples_path = target / f"{label}.parquet"
-    write_parquet_atomic(samples_path, table)
-    _write_examples(target / f"{label}.examples.npz", table, rows, instance, psf, folder)
-    record = {
-        "record_schema_version": RECORD_SCHEMA_VERSION,
-        "dataset": {"name": manifest["name"], "version": manifest["version"], "dataset_id": manifest["dataset_id"],
-                    "spec_sha256": manifest["spec_sha256"]},
-        "condition": condition,
-        "split": split,
-        "task": "recovery",
-        "method": {"name": method, "label": label, "class": f"{type(instance).__module__}.{type(instance).__qualname__}",
-                   "params": getattr(instance, "params", params or {})},
-        "metrics": {name: summarize(table[name]) for name in SUMMARY_METRICS},
-        "discrepancy_not_met": int((~table.discrepancy_met.astype(bool)).sum()) if "discrepancy_met" in table else None,
-        "samples": len(table),
-        "seconds_per_image": seconds / len(table),
-        "wall_seconds": wall,
-        "hardware": hardware(),
-        "rsobench_version": __version__,
-        "git_commit": git_commit(),
-        "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    path = record_path(out, manifest["dataset_id"], condition, split, "pose", label, restored.entry["label"])
+    samples_path = path.with_suffix(".parquet")
+    write_parquet(samples_path, table)
+    record = new_record(manifest, condition, split, "pose", method, label, instance)
+    record.update({
+        "recovery": {"label": restored.entry["label"], "name": recovery, "params": upstream["method"]["params"],
+                     "record": upstream_path.relative_to(split_dir(out, manifest["dataset_id"], condition, split))
+                     .as_posix(), "record_sha256": sha256_file(upstream_path), "images_sha256": restored.sha256},
+        "inputs": {"noise": noise, "kernel": kernel},
+        "metrics": {"angular_error": pose_summary(table.angular_error),
+                    "rotation_mse": summarize(table.rotation_mse),
+                    "speed_score": summarize(table.speed_score)},
+        "samples": n,
+        "failed": int(failed.sum()),
+        "seconds_per_image": seconds / max(int(usable.sum()), 1),
+        "wall_seconds": time.perf_counter() - wall,
         "results_file": samples_path.name,
-    }
-    record_path = target / f"{label}.json"
-    write_json_atomic(record_path, record)
-    return EvaluateResult(record, record_path, samples_path)
+    })
+    write_record(path, record)
+    return EvaluateResult(record, path, samples_path)
 
 
-def _scalar(value):
-    value = np.asarray(value).item()
-    return bool(value) if isinstance(value, (bool, np.bool_)) else value
-
-
-def _write_examples(path: Path, table: pd.DataFrame, rows: pd.DataFrame, method, psf, folder: Path) -> None:
-    """Best and worst sample per metric: degraded, restored (re-run on those few), clean."""
-    picks = {}
-    for metric, best in EXAMPLE_METRICS.items():
-        order = table[metric].to_numpy()
-        finite = np.isfinite(order)
-        if not finite.any():
-            continue
-        ids = table.sample_id.to_numpy()[finite]
-        values = order[finite]
-        picks[f"{metric}_best"] = ids[values.argmin() if best == "min" else values.argmax()]
-        picks[f"{metric}_worst"] = ids[values.argmax() if best == "min" else values.argmin()]
-    chosen = rows.set_index("sample_id").loc[list(picks.values())]
-    degraded = load_images(folder, chosen.degraded_path).astype(np.float64)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        restored = np.asarray(method.restore(degraded, psf, chosen.noise_sigma.to_numpy()), dtype=np.float32)
-    arrays = {"keys": np.array(list(picks)), "sample_ids": np.array(list(picks.values())),
-              "degraded": degraded.astype(np.float32), "restored": restored,
-              "clean": load_images(folder, chosen.clean_path)}
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, **arrays)
-    os.replace(tmp, path)
-
-
-def hardware() -> dict:
-    """The machine a record was made on."""
-    cpu = platform.processor()
-    try:
-        with open("/proc/cpuinfo") as f:
-            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
-    except OSError:
-        pass
-    try:
-        memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError):
-        memory = None
-    return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": round(memory, 1) if memory else None,
-            "machine": platform.machine(), "system": platform.system(), "python": platform.python_version()}
-
-
-def git_commit() -> str | None:
-    """The commit of the rsobench checkout, or None outside a git checkout."""
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.TimeoutExpired):
-        return None
-    return out.stdout.strip() if out.returncode == 0 else None
-
-
-def load_record(path: str | Path) -> dict:
-    """A record written by :func:`evaluate`."""
-    return json.loads(Path(path).read_text())
+def _write_examples(path: Path, table: pd.DataFrame, rows: pd.DataFrame, restored: np.ndarray, clean: np.ndarray,
+                    folder: Path) -> None:
+    """The best and the worst sample by footprint MSE: degraded, restored and clean."""
+    values = table[EXAMPLE_METRIC].to_numpy(np.float64)
+    finite = np.flatnonzero(np.isfinite(values))
+    if not len(finite):
+        return
+    picks = {"best": finite[np.argmin(values[finite])], "worst": finite[np.argmax(values[finite])]}
+    positions = list(picks.values())
+    write_npz(path, keys=np.array(list(picks)), metric=np.array(EXAMPLE_METRIC),
+              values=values[positions], sample_ids=table.sample_id.to_numpy()[positions],
+              degraded=load_images(folder, rows.degraded_path.iloc[positions]), restored=restored[positions],
+              clean=clean[positions])

@@ -16,6 +16,9 @@ References
 Wang, Bovik, Sheikh & Simoncelli (2004), Image quality assessment: from error visibility
 to structural similarity, IEEE TIP 13(4): SSIM with Gaussian weights, sigma 1.5.
 Huynh (2009), Metrics for 3D rotations, J. Math. Imaging Vis. 35: the geodesic distance.
+Kisantal et al. (2020), Satellite pose estimation challenge, IEEE TAES 56(5): the SPEED score.
+Park et al. (2023), Satellite pose estimation competition 2021, Adv. Space Res. 71: SPEED+
+scores, errors below the label precision counted as 0.
 """
 
 from __future__ import annotations
@@ -84,29 +87,86 @@ def image_metrics(estimate, truth) -> dict[str, float]:
     return row
 
 
-def _rotations(predicted, truth) -> tuple[np.ndarray, np.ndarray]:
-    predicted = np.asarray(predicted, dtype=np.float64).reshape(-1, 3, 3)
-    truth = np.asarray(truth, dtype=np.float64).reshape(-1, 3, 3)
+ROTATION_TOL = 1e-4
+ACCURACY_DEG = (5, 10, 20, 30)
+SPEED_PRECISION_DEG = 0.169
+
+
+def check_rotations(matrices, field: str = "rotation") -> np.ndarray:
+    """(N, 3, 3) float64 rotation matrices, or SpecError naming ``field``.
+
+    Allowed: finite, orthonormal within :data:`ROTATION_TOL` (max abs entry of
+    ``R^T R - I``) and determinant +1 within the same tolerance.
+    """
+    from ..errors import SpecError
+
+    r = np.asarray(matrices, dtype=np.float64)
+    if r.ndim == 2:
+        r = r[None]
+    if r.ndim != 3 or r.shape[1:] != (3, 3):
+        raise SpecError(field, f"shape {r.shape}", "(N, 3, 3) rotation matrices")
+    bad = ~np.isfinite(r).all(axis=(1, 2))
+    if bad.any():
+        raise SpecError(field, f"{int(bad.sum())} matrices with non-finite entries", "finite rotation matrices")
+    ortho = np.abs(np.einsum("nki,nkj->nij", r, r) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(r)
+    bad = (ortho > ROTATION_TOL) | (np.abs(det - 1) > ROTATION_TOL)
+    if bad.any():
+        k = int(np.argmax(bad))
+        raise SpecError(field, f"matrix {k}: |R^T R - I| max {ortho[k]:.2e}, det {det[k]:.6f}",
+                        f"rotation matrices: orthonormal within {ROTATION_TOL:g} and determinant +1")
+    return r
+
+
+def _rotation_pair(predicted, truth) -> tuple[np.ndarray, np.ndarray]:
+    predicted = check_rotations(predicted, "predicted")
+    truth = check_rotations(truth, "truth")
     if predicted.shape != truth.shape:
         raise ValueError(f"predicted shape {predicted.shape} differs from truth shape {truth.shape}")
     return predicted, truth
 
 
 def angular_error(predicted, truth) -> np.ndarray:
-    """Geodesic distance between rotation matrices, radians in [0, pi], per pair (N,)."""
-    predicted, truth = _rotations(predicted, truth)
-    cos = (np.einsum("nij,nij->n", predicted, truth) - 1) / 2
-    return np.arccos(np.clip(cos, -1.0, 1.0))
+    """Geodesic distance between rotations, radians in [0, pi], per pair (N,).
+
+    ``2 asin(||R1 - R2||_F / (2 sqrt 2))``, which is precise near zero, unlike
+    ``arccos((tr(R1^T R2) - 1) / 2)`` (Huynh 2009). Both arguments must be rotations
+    (:func:`check_rotations`).
+    """
+    predicted, truth = _rotation_pair(predicted, truth)
+    chord = np.linalg.norm(predicted - truth, axis=(1, 2)) / (2 * np.sqrt(2))
+    return 2 * np.arcsin(np.clip(chord, 0.0, 1.0))
 
 
 def rotation_mse(predicted, truth) -> np.ndarray:
-    """Mean of the squared differences of the 9 matrix entries, per pair (N,)."""
-    predicted, truth = _rotations(predicted, truth)
+    """Mean of the squared differences of the 9 matrix entries, per pair (N,) (the
+    paper's Table 3)."""
+    predicted, truth = _rotation_pair(predicted, truth)
     return ((predicted - truth) ** 2).mean(axis=(1, 2))
 
 
+def speed_orientation_score(predicted, truth) -> np.ndarray:
+    """The SPEED+ orientation score per pair: the angular error in radians, 0 below the
+    ground truth's precision of 0.169 degrees (Park et al. 2023; Kisantal et al. 2020's
+    SPEED score without the threshold is :func:`angular_error`)."""
+    error = angular_error(predicted, truth)
+    return np.where(np.degrees(error) < SPEED_PRECISION_DEG, 0.0, error)
+
+
+def pose_summary(errors) -> dict[str, float]:
+    """:func:`summarize` of angular errors (radians) plus the share within 5, 10, 20 and
+    30 degrees (``acc_5deg``...), over the finite values."""
+    summary = summarize(errors)
+    values = np.asarray(errors, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    for deg in ACCURACY_DEG:
+        summary[f"acc_{deg}deg"] = float(np.mean(values <= np.radians(deg))) if len(values) else float("nan")
+    return summary
+
+
 def summarize(values) -> dict[str, float]:
-    """Mean, std, median and quartiles of finite values."""
+    """Mean, std, median, quartiles, min and max of the finite values, and ``n``: how
+    many values they were taken over."""
     values = np.asarray(values, dtype=np.float64)
     values = values[np.isfinite(values)]
     if not len(values):

@@ -26,19 +26,21 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import DatasetError, GeometryError, SpecError
-from ..files import copy_file, sha256_file, write_json, write_npy, write_parquet
+from ..files import canonical_sha256, copy_file, sha256_file, write_json, write_npy, write_parquet
 from ..seeds import condition_key, condition_rng
 from ..sim.degrade import draw_noise_scale
 from ..sim.geometry import Observation, Observer, find_best_pass, observe, parse_tle, pixel_scale_arcsec
 from ..sim.orientations import (assign_splits, canonical_quaternions, duplicate_statistics, orientation_set,
                                 rotation_groups, split_leakage)
-from ..sim.psf import build_epsf, read_psf_kernel, simulate_star_frames, write_psf_fits
+from ..sim.epsf import build_epsf, write_psf_fits
+from ..sim.kernel import read_psf_kernel
 from ..sim.scene import R_CAM_WORLD, SceneConfig
+from ..sim.stars import simulate_star_frames
 from .cluster import chunked, cpu_count, dask_client, run_chunks
 from .exr import read_exr
 from .layout import (INDEX_FILE, MANIFEST_FILE, ROTATION_COLUMNS, SPEC_FILE, clean_relpath, degraded_relpath,
                      load_manifest, psf_relpath)
-from .spec import ConditionSpec, DatasetSpec, canonical_sha256, parse_utc
+from .spec import ConditionSpec, DatasetSpec, parse_utc
 from .work import DegradeJob, degrade_chunk, render_chunk, scene_info
 
 MANIFEST_SCHEMA_VERSION = 2   # 2: noise_sigma_true, psf/<condition>.npy
@@ -324,7 +326,7 @@ def ensure_psf(spec: DatasetSpec, condition: ConditionSpec, folder: Path, out: P
     """Put a condition's ePSF (FITS, preview and kernel array) into the dataset folder;
     return its facts.
 
-    From ``psf_file`` when given (checked by :func:`rsobench.sim.psf.read_psf_kernel`), else
+    From ``psf_file`` when given (checked by :func:`rsobench.sim.kernel.read_psf_kernel`), else
     built by Anderson's method from simulated star frames. Star frames and the built ePSF
     are cached under ``<out>/.cache/epsf/<hash>`` so that datasets sharing a star-field
     setting build it once.

@@ -101,3 +101,15 @@ def load_kernel(path: str | Path, condition: str) -> np.ndarray:
     """A condition's ePSF kernel (``psf/<condition>.npy``), as the degradation used it."""
     folder = require_dataset(path)
     return np.load(folder / psf_relpath(condition, ".npy"))
+
+
+def condition_sensor(manifest: dict, condition: str):
+    """The :class:`~rsobench.sim.degrade.SensorModel` of a condition, from the manifest:
+    what an observer knows of the sensor (gain, read noise, sky, full well)."""
+    from ..sim.degrade import SensorModel
+
+    if condition not in manifest["conditions"]:
+        raise SpecError("condition", condition, f"one of this dataset's conditions: {', '.join(manifest['conditions'])}")
+    fields = dict(manifest["conditions"][condition]["sensor"])
+    fields["noise_scale"] = tuple(fields["noise_scale"])
+    return SensorModel(**fields)

@@ -12,21 +12,17 @@ A dataset's identity is ``name`` + semantic ``version`` + the sha256 of the cano
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import re
-import tomllib
-import types
-import typing
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from ..config import build_dataclass, coerce, dataclass_kwargs, load_toml
 from ..errors import SpecError, require
-from ..files import sha256_file
+from ..files import canonical_sha256, sha256_file
 from ..sim.degrade import SensorModel
 from ..sim.orientations import OrientationSpec, SplitSpec
-from ..sim.psf import StarFieldSpec
+from ..sim.stars import StarFieldSpec
 
 SPEC_SCHEMA_VERSION = 1
 PROCEDURAL_ISS = "iss"
@@ -315,12 +311,6 @@ class DatasetSpec:
         return canonical_sha256(subset)
 
 
-def canonical_sha256(data: object) -> str:
-    """sha256 hex digest of sorted-key compact JSON."""
-    text = json.dumps(data, sort_keys=True, separators=(",", ":"), ensure_ascii=True)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
 def parse_utc(text: str, field_name: str) -> datetime:
     """Parse an ISO 8601 UTC time; naive times are taken as UTC."""
     try:
@@ -364,12 +354,7 @@ def load_spec(path: str | Path) -> DatasetSpec:
         For a missing file, bad TOML, an unknown key or a value that is not allowed.
     """
     path = Path(path)
-    if not path.is_file():
-        raise SpecError("spec", str(path), "path of an existing TOML spec file (see datasets/)")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError("spec", str(path), f"valid TOML ({exc})") from None
+    data = load_toml(path, "spec", "path of an existing TOML spec file (see datasets/)")
     return spec_from_dict(data, base_dir=path.parent.resolve())
 
 
@@ -381,13 +366,15 @@ def spec_from_dict(data: dict, base_dir: Path = Path(".")) -> DatasetSpec:
     kwargs = {}
     for key, kind in _TOP_LEVEL.items():
         if key in data:
-            kwargs[key] = _coerce(key, data[key], kind)
+            kwargs[key] = coerce(key, data[key], kind)
         elif key != "description":
             raise SpecError(key, None, f"required ({kind.__name__})")
     for key, cls in _SECTIONS.items():
         table = data.get(key, {})
         require(isinstance(table, dict), key, table, "a TOML table")
-        kwargs[key] = _build_section(cls, key, table)
+        if key == "orientations":
+            table = _orientation_steps(table)
+        kwargs[key] = build_dataclass(cls, key, table)
     kwargs["conditions"] = _build_conditions(data.get("conditions", {DEFAULT_CONDITION: {}}))
     spec = DatasetSpec(base_dir=base_dir, **kwargs)
     require(bool(_NAME_RE.match(spec.name)), "name", spec.name,
@@ -431,54 +418,16 @@ def _build_conditions(tables) -> tuple[ConditionSpec, ...]:
                    + ("; the optics come from [telescope]" if key in _TELESCOPE_STAR_FIELDS else ""))
         conditions.append(ConditionSpec(
             name=name,
-            **_section_kwargs(ConditionSpec, prefix, own, only=_CONDITION_KEYS),
-            sensor=_build_section(SensorModel, prefix, sensor),
-            stars=_build_section(StarFieldSpec, f"{prefix}.stars", stars),
+            **dataclass_kwargs(ConditionSpec, prefix, own, only=_CONDITION_KEYS),
+            sensor=build_dataclass(SensorModel, prefix, sensor),
+            stars=build_dataclass(StarFieldSpec, f"{prefix}.stars", stars),
         ))
     return tuple(conditions)
 
 
-def _section_kwargs(cls, section: str, table: dict, only=None) -> dict:
-    """Type-checked constructor arguments of ``cls`` from a TOML table."""
-    hints = typing.get_type_hints(cls)
-    names = list(only or (f.name for f in dataclasses.fields(cls)))
-    kwargs = {}
-    for key, value in table.items():
-        field_name = f"{section}.{key}"
-        require(key in names, field_name, value, f"unknown key; allowed keys in [{section}]: {', '.join(names)}")
-        kwargs[key] = _coerce(field_name, value, hints[key])
-    return kwargs
-
-
-def _build_section(cls, section: str, table: dict):
-    return cls(**_section_kwargs(cls, section, table))
-
-
-def _coerce(field_name: str, value, hint):
-    """Check ``value`` against a type hint (str, int, float, tuples, optionals)."""
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        inner = [a for a in args if a is not type(None)]
-        return _coerce(field_name, value, inner[0])
-    if origin is tuple:
-        kind = args[0]
-        if field_name == "orientations.steps" and isinstance(value, int) and not isinstance(value, bool):
-            value = [value] * 3
-        if args[-1] is Ellipsis:
-            require(isinstance(value, list) and len(value) > 0, field_name, value,
-                   f"a non-empty list of {kind.__name__} values")
-        else:
-            require(isinstance(value, list) and len(value) == len(args), field_name, value,
-                   f"a list of {len(args)} {kind.__name__} values")
-        return tuple(_coerce(f"{field_name}[{i}]", v, kind) for i, v in enumerate(value))
-    if hint is float:
-        require(isinstance(value, (int, float)) and not isinstance(value, bool), field_name, value, "a number")
-        return float(value)
-    if hint is int:
-        require(isinstance(value, int) and not isinstance(value, bool), field_name, value, "an integer")
-        return value
-    if hint is str:
-        require(isinstance(value, str), field_name, value, "a string")
-        return value
-    raise TypeError(f"unsupported type hint {hint!r} for {field_name}")
+def _orientation_steps(table: dict) -> dict:
+    """``orientations.steps`` may be one integer for all three axes: make it a list of three."""
+    steps = table.get("steps")
+    if isinstance(steps, int) and not isinstance(steps, bool):
+        return {**table, "steps": [steps] * 3}
+    return table

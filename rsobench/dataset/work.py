@@ -18,7 +18,7 @@ import numpy as np
 from ..seeds import condition_rng
 from ..sim.blur import BlurOperator
 from ..sim.degrade import SensorModel, degrade_batch, effective_kernel
-from ..sim.psf import read_psf_kernel
+from ..sim.kernel import read_psf_kernel
 from ..sim.scene import SceneConfig, get_renderer
 from .exr import read_exr, write_exr
 from .layout import clean_relpath, degraded_relpath, psf_relpath

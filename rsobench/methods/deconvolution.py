@@ -81,8 +81,9 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from ..sim.blur import BlurOperator, DirectBlurOperator, check_psf
-from ..errors import SpecError
+from ..sim.blur import BlurOperator, DirectBlurOperator
+from ..sim.kernel import check_kernel
+from ..errors import SpecError, check_number
 
 # A new basis vector whose norm after orthogonalisation is below this share of the
 # operator output it came from is rounding noise: the Krylov subspace is invariant
@@ -381,6 +382,10 @@ def _discrepancy_log_lambda(s, s2, g2, perp2, target) -> np.ndarray:
     return t
 
 
+class DiscrepancyWarning(RuntimeWarning):
+    """The discrepancy principle could not be met for some images (recorded per image)."""
+
+
 @dataclass
 class RestoreInfo:
     """What a restoration chose, per image.
@@ -447,19 +452,6 @@ def _jsonable(values):
     return fix(np.asarray(values, dtype=float).tolist())
 
 
-def _check_number(field: str, value, low: float, high: float | None = None,
-                  integer: bool = False) -> float:
-    """A finite number in ``[low, high]`` (an integer where asked), else SpecError."""
-    allowed = (f"an integer from {low}" if integer else f"a finite number >= {low}") + (
-        f" to {high}" if high is not None else "")
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise SpecError(field, value, allowed)
-    if (integer and int(value) != value) or not math.isfinite(value) or value < low or (
-            high is not None and value > high):
-        raise SpecError(field, value, allowed)
-    return int(value) if integer else float(value)
-
-
 def _check_sigma(noise_sigma, n: int) -> np.ndarray:
     """Per-image noise standard deviations: a number or one per image, finite, >= 0."""
     try:
@@ -487,7 +479,7 @@ def _operator_for(psf, image_shape: tuple[int, int], operator):
     if tuple(operator.image_shape) != image_shape:
         raise SpecError("images", f"shape {image_shape}",
                         f"images of the operator's shape {tuple(operator.image_shape)}")
-    if psf is not None and not np.array_equal(check_psf(psf), getattr(operator, "psf", psf)):
+    if psf is not None and not np.array_equal(check_kernel(psf), getattr(operator, "psf", psf)):
         raise SpecError("operator", type(operator).__name__, "an operator built for this psf")
     return operator
 
@@ -500,9 +492,9 @@ def _restore(images, psf, noise_sigma, iterations, eta, operator, batch_size, *,
     n, h, w = batch.shape
     op = _operator_for(psf, (h, w), operator)
     sigma = _check_sigma(noise_sigma, n)
-    k = _check_number("iterations", iterations, 1, h * w, integer=True)
-    eta = _check_number("eta", eta, 1.0)
-    batch_size = _check_number("batch_size", batch_size, 1, integer=True)
+    k = check_number("iterations", iterations, 1, h * w, integer=True)
+    eta = check_number("eta", eta, low=1.0)
+    batch_size = check_number("batch_size", batch_size, low=1, integer=True)
 
     delta = sigma * math.sqrt(h * w)
     target = eta * delta
@@ -532,7 +524,7 @@ def _restore(images, psf, noise_sigma, iterations, eta, operator, batch_size, *,
             f"subspace (even lambda -> 0 leaves a larger residual): used lambda = 0, the "
             f"projected least-squares solution (the plain {iterate} iterate); raise "
             f"iterations, or check noise_sigma")
-        warnings.warn(f"{name}: discrepancy principle {parts[-1]}", RuntimeWarning,
+        warnings.warn(f"{name}: discrepancy principle {parts[-1]}", DiscrepancyWarning,
                       stacklevel=3)
     info = RestoreInfo(regularization=lam, residual_norm=residual, delta=delta,
                        discrepancy_met=met, iterations=k, note="; ".join(parts), eta=eta,
@@ -547,7 +539,8 @@ _PARAMETERS = """
     images : numpy.ndarray
         ``(N, H, W)`` or ``(H, W)`` degraded images (finite floats).
     psf : numpy.ndarray or None
-        The PSF kernel (see :func:`check_psf`); may be None when ``operator`` is given.
+        The PSF kernel (see :func:`rsobench.sim.kernel.check_kernel`); may be None when
+        ``operator`` is given.
     noise_sigma : float or array_like
         Per-pixel noise standard deviation, one number or one per image; the
         discrepancy principle uses the noise norm ``delta = sigma * sqrt(H * W)``.

@@ -1,134 +1,36 @@
-"""The registry of benchmark methods.
-
-A recovery method has ``restore(images, psf, noise_sigma) -> images``: ``images`` is
-(N, H, W) or (H, W) float, ``psf`` the kernel (odd, sums to 1), ``noise_sigma`` the
-per-pixel noise standard deviation (a number or one per image); it returns float images
-of the same shape, and may set ``last_info`` (a dict of per-image arrays) for the
-per-sample results.
+"""The registry of benchmark methods, for both tasks.
 
 >>> from rsobench.methods.registry import get_method
->>> method = get_method("gk-tikhonov", iterations=10)
->>> restored = method.restore(images, psf, noise_sigma)
+>>> method = get_method("gk-tikhonov", iterations=10)       # recovery: restore(images, psf, noise_sigma)
+>>> pose = get_method("random", seed=1)                     # pose: predict(images) -> (N, 3, 3)
 
 Names: the built-ins (:data:`BUILTIN`), ``module:Class`` for a user's own class, and
-classes that packages register under the entry-point group ``rsobench.methods``. Default
-parameters of the built-ins are in ``baselines/<name>.toml`` (the paper's iteration
-counts).
+classes that packages register under the entry-point group ``rsobench.methods``. The
+protocols are in :mod:`rsobench.methods.base`. Default parameters of the built-ins are in
+``baselines/<name>.toml`` (the paper's iteration counts).
 """
 
 from __future__ import annotations
 
 import importlib
-import tomllib
 from importlib import metadata
-from pathlib import Path
 
-import numpy as np
-
-from ..sim.blur import BlurOperator
 from ..errors import SpecError
+from .base import method_task
+from .pose import RandomRotation
+from .recovery import ArnoldiTikhonov, GKTikhonov, HybridGMRES, NoRecovery
 
 ENTRY_POINT_GROUP = "rsobench.methods"
-BASELINES_DIR = Path(__file__).resolve().parents[2] / "baselines"
-
-
-class NoRecovery:
-    """Control: the degraded image as is."""
-
-    name = "none"
-
-    def __init__(self):
-        self.params: dict = {}
-        self.last_info: dict = {}
-
-    def restore(self, images, psf, noise_sigma):
-        return np.array(images, dtype=np.float64, copy=True)
-
-
-class KrylovTikhonov:
-    """A Krylov-Tikhonov deconvolution of :mod:`rsobench.methods.deconvolution`, discrepancy principle.
-
-    The sky background is estimated as each frame's median (most of a frame is sky) and
-    subtracted first: the clean target has a black sky, and the zero-boundary blur model
-    cannot fit a constant pedestal at the frame edges.
-
-    Parameters
-    ----------
-    iterations : int
-        Krylov iterations, run exactly.
-    eta : float
-        Safety factor of the discrepancy principle, ``||A x - b|| = eta * delta``.
-    fft_precision : {"float32", "float64"}
-        Precision of the blur's FFTs (the Krylov recurrences are always float64).
-        float32 is ~1.4x faster and changes results by ~2e-6 relative, far below the
-        noise; float64 makes the adjoint exact to 1e-15.
-    """
-
-    name = ""
-    solver_name = ""
-    default_iterations = 10
-
-    def __init__(self, iterations: int | None = None, eta: float = 1.01, fft_precision: str = "float32"):
-        iterations = self.default_iterations if iterations is None else iterations
-        if not isinstance(iterations, int) or isinstance(iterations, bool) or not 1 <= iterations <= 500:
-            raise SpecError("iterations", iterations, "an integer from 1 to 500")
-        if not isinstance(eta, (int, float)) or not 1.0 <= eta <= 10.0:
-            raise SpecError("eta", eta, "a number from 1 to 10")
-        if fft_precision not in ("float32", "float64"):
-            raise SpecError("fft_precision", fft_precision, "'float32' or 'float64'")
-        self.params = {"iterations": iterations, "eta": float(eta), "fft_precision": fft_precision}
-        self.last_info: dict = {}
-
-    def restore(self, images, psf, noise_sigma):
-        from . import deconvolution
-
-        solver = getattr(deconvolution, self.solver_name)
-        images = np.asarray(images, dtype=np.float64)
-        sky = np.median(images, axis=(-2, -1), keepdims=True)
-        operator = BlurOperator(psf, images.shape[-2:], dtype=np.dtype(self.params["fft_precision"]).type)
-        restored, info = solver(images - sky, psf, noise_sigma, iterations=self.params["iterations"],
-                                eta=self.params["eta"], operator=operator)
-        self.last_info = {
-            "regularization": np.atleast_1d(info.regularization),
-            "residual_norm": np.atleast_1d(info.residual_norm),
-            "discrepancy_met": np.atleast_1d(info.discrepancy_met),
-        }
-        return restored
-
-
-class GKTikhonov(KrylovTikhonov):
-    """Golub-Kahan-Tikhonov (the paper's default: 10 iterations)."""
-
-    name = "gk-tikhonov"
-    solver_name = "gk_tikhonov"
-    default_iterations = 10
-
-
-class ArnoldiTikhonov(KrylovTikhonov):
-    """Arnoldi-Tikhonov (the paper: 20 iterations)."""
-
-    name = "arnoldi-tikhonov"
-    solver_name = "arnoldi_tikhonov"
-    default_iterations = 20
-
-
-class HybridGMRES(KrylovTikhonov):
-    """Hybrid GMRES (the paper: 20 iterations)."""
-
-    name = "hgmres"
-    solver_name = "hybrid_gmres"
-    default_iterations = 20
-
-
-BUILTIN = {cls.name: cls for cls in (NoRecovery, ArnoldiTikhonov, HybridGMRES, GKTikhonov)}
+BUILTIN = {cls.name: cls for cls in (NoRecovery, ArnoldiTikhonov, HybridGMRES, GKTikhonov, RandomRotation)}
 
 
 def baseline_params(name: str) -> dict:
-    """Default parameters of a built-in method from ``baselines/<name>.toml`` (empty if none)."""
-    path = BASELINES_DIR / f"{name}.toml"
-    if not path.is_file():
+    """Default parameters of a method from its shipped ``baselines/<name>.toml`` (empty if none)."""
+    from ..config import load_baseline, shipped_names
+
+    if name not in shipped_names("baselines"):
         return {}
-    return dict(tomllib.loads(path.read_text()).get("params", {}))
+    return dict(load_baseline(name).params)
 
 
 def available_methods() -> list[str]:
@@ -144,7 +46,10 @@ def method_class(name: str):
         return BUILTIN[name]
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == name:
-            return ep.load()
+            try:
+                return ep.load()
+            except (ImportError, AttributeError) as exc:
+                raise SpecError("method", name, f"an entry point that loads ({ep.value}: {exc})") from None
     if ":" in name:
         module_name, _, attr = name.partition(":")
         try:
@@ -157,14 +62,23 @@ def method_class(name: str):
     raise SpecError("method", name, f"one of {', '.join(available_methods())}, or module:Class")
 
 
-def get_method(name: str, **params):
-    """A method instance: the baseline's defaults from ``baselines/``, overridden by ``params``."""
+def get_method(name: str, task: str | None = None, **params):
+    """A method instance: the baseline's defaults from ``baselines/``, overridden by ``params``.
+
+    Parameters
+    ----------
+    name : str
+        A built-in or registered name, or ``module:Class``.
+    task : {"recovery", "pose"}, optional
+        When given, the method must serve this task.
+    """
     cls = method_class(name)
     merged = {**baseline_params(name), **params} if name in BUILTIN else params
     try:
         method = cls(**merged)
     except TypeError as exc:
         raise SpecError("--param", merged, f"parameters that {name} takes ({exc})") from None
-    if not callable(getattr(method, "restore", None)):
-        raise SpecError("method", name, "a class with restore(images, psf, noise_sigma)")
+    found = method_task(method, name)
+    if task is not None and found != task:
+        raise SpecError("method", name, f"a {task} method (it is a {found} method)")
     return method

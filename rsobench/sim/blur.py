@@ -5,7 +5,8 @@ renders with it (:mod:`rsobench.sim.degrade`) and the deconvolution baselines in
 (:mod:`rsobench.methods.deconvolution`). ``A x`` is the 'same'-size zero-boundary convolution of
 (N, H, W) images with a centred odd kernel, by real FFTs on a grid padded by the kernel
 radius; ``A.T`` is its exact adjoint (correlation). :class:`DirectBlurOperator` does the
-same by direct convolution (scipy), as TRIPS-Py blurred, for checks and benchmarks.
+same by direct convolution (scipy), as TRIPS-Py blurred, for checks and benchmarks. Every
+kernel passes :func:`rsobench.sim.kernel.check_kernel`.
 """
 
 from __future__ import annotations
@@ -15,60 +16,16 @@ import threading
 
 import numpy as np
 import scipy.fft
-import scipy.signal
 
 from ..errors import SpecError
-
-
-def check_psf(psf) -> np.ndarray:
-    """Validate a PSF kernel and return it as a float64 array.
-
-    Parameters
-    ----------
-    psf : array_like
-        The kernel: 2-D, odd-sized on both axes, finite, non-negative, summing to 1
-        (within 1e-6) and centred (its centroid within 1 pixel of the central pixel, and
-        its maximum reached within 1 pixel of it).
-
-    Returns
-    -------
-    numpy.ndarray
-        A float64 copy of the kernel.
-
-    Raises
-    ------
-    SpecError
-        For field ``psf`` when any of the conditions fails.
-    """
-    try:
-        kernel = np.array(psf, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise SpecError("psf", type(psf).__name__, "a 2-D array of real numbers") from None
-    if kernel.ndim != 2 or kernel.shape[0] % 2 == 0 or kernel.shape[1] % 2 == 0:
-        raise SpecError("psf", f"shape {kernel.shape}", "a 2-D kernel of odd size on both axes")
-    if not np.all(np.isfinite(kernel)):
-        raise SpecError("psf", f"{np.count_nonzero(~np.isfinite(kernel))} non-finite values",
-                        "finite values")
-    if kernel.min() < 0:
-        raise SpecError("psf", f"min {kernel.min():.3g}", "non-negative values")
-    if abs(kernel.sum() - 1) > 1e-6:
-        raise SpecError("psf", f"sum {kernel.sum():.8g}", "a kernel that sums to 1 (within 1e-6)")
-    centre = np.array(kernel.shape) // 2
-    centroid = np.array([(np.arange(n) * kernel.sum(axis=1 - axis)).sum()
-                         for axis, n in enumerate(kernel.shape)])
-    near = kernel[max(centre[0] - 1, 0):centre[0] + 2, max(centre[1] - 1, 0):centre[1] + 2]
-    if np.abs(centroid - centre).max() > 1 or near.max() < kernel.max():
-        peak = np.unravel_index(np.argmax(kernel), kernel.shape)
-        raise SpecError("psf", f"centroid {tuple(np.round(centroid, 2))}, peak {peak}",
-                        f"a centred kernel: centroid and peak within 1 px of {tuple(centre)}")
-    return kernel
+from .kernel import check_kernel
 
 
 class _Operator:
     """What the two blur operators share: shapes, counts, the adjoint view ``T``."""
 
     def __init__(self, psf, image_shape: tuple[int, int], dtype=np.float64):
-        self.psf = check_psf(psf)
+        self.psf = check_kernel(psf, "psf")
         self.image_shape = tuple(int(n) for n in image_shape)
         if len(self.image_shape) != 2 or min(self.image_shape) < 1:
             raise SpecError("image_shape", image_shape, "(H, W) with H, W >= 1")
@@ -140,7 +97,8 @@ class BlurOperator(_Operator):
     Parameters
     ----------
     psf : array_like
-        The kernel (see :func:`check_psf`), no larger than the images.
+        The kernel (it must pass :func:`rsobench.sim.kernel.check_kernel`), no larger
+        than the images.
     image_shape : (int, int)
         ``(H, W)`` of the images.
     dtype : numpy dtype, optional
@@ -227,7 +185,11 @@ class DirectBlurOperator(_Operator):
         return out.reshape(x.shape)
 
     def _convolve(self, x: np.ndarray) -> np.ndarray:
-        return self._map(x, scipy.signal.convolve2d)
+        from scipy.signal import convolve2d    # here, not at import: scipy.signal takes ~0.5 s
+
+        return self._map(x, convolve2d)
 
     def _correlate(self, y: np.ndarray) -> np.ndarray:
-        return self._map(y, scipy.signal.correlate2d)
+        from scipy.signal import correlate2d
+
+        return self._map(y, correlate2d)

@@ -12,11 +12,14 @@ Per image, on the photometric scale (1.0 = sensor full scale = ``full_well_e`` e
    range (the paper's "more noise than observed"), conversion to whole ADU by the gain,
    bias removed, back to the photometric scale, clipped to [0, 1].
 
-The blur is :class:`rsobench.sim.blur.BlurOperator`, the same operator the deconvolution
-baselines invert; its kernel FFT is computed once per condition and images are
-processed in batches. Each
+The blur is :class:`rsobench.sim.blur.BlurOperator`, the operator class the deconvolution
+baselines invert (they are given the ePSF alone, not this ePSF-plus-halo kernel); its
+kernel FFT is computed once per condition and images are processed in batches. Each
 image's random numbers come only from its own generator (see
-:func:`rsobench.sim.orientations.sample_rng`), so results do not depend on workers or order.
+:func:`rsobench.seeds.condition_rng`), so results do not depend on workers or order.
+
+:func:`estimate_noise_sigma` is the noise figure an observer can compute from a degraded
+frame and the sensor model, what recovery methods are given.
 
 References
 ----------

@@ -84,7 +84,8 @@ from astropy.utils.exceptions import AstropyWarning  # noqa: E402
 from erfa import ErfaWarning  # noqa: E402
 from sgp4.api import SGP4_ERRORS, Satrec  # noqa: E402
 
-from rsobench.errors import GeometryError, SpecError  # noqa: E402
+from rsobench.errors import GeometryError, SpecError, check_number  # noqa: E402
+from rsobench.sim.units import ARCSEC_PER_RAD  # noqa: E402
 
 __all__ = [
     "Observer",
@@ -104,8 +105,6 @@ __all__ = [
 WGS84_A_KM = 6378.137
 WGS84_F = 1.0 / 298.257223563
 WGS84_B_KM = WGS84_A_KM * (1.0 - WGS84_F)
-
-ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
 
 _UNIX_EPOCH_JD = 2440587.5
 _US_PER_DAY = 86_400_000_000
@@ -146,11 +145,11 @@ class Observer:
     altitude_m: float
 
     def __post_init__(self) -> None:
-        _check_number("observer.latitude_deg", self.latitude_deg, -90.0, 90.0, "degrees")
-        _check_number("observer.longitude_deg", self.longitude_deg, -180.0, 360.0,
-                      "degrees, east positive")
-        _check_number("observer.altitude_m", self.altitude_m, -1000.0, 50000.0,
-                      "metres above the WGS84 ellipsoid")
+        check_number("observer.latitude_deg", self.latitude_deg, -90.0, 90.0, unit="degrees")
+        check_number("observer.longitude_deg", self.longitude_deg, -180.0, 360.0,
+                     unit="degrees, east positive")
+        check_number("observer.altitude_m", self.altitude_m, -1000.0, 50000.0,
+                     unit="metres above the WGS84 ellipsoid")
 
     def location(self) -> EarthLocation:
         """The observer as an astropy :class:`EarthLocation` (WGS84)."""
@@ -167,13 +166,6 @@ class Observer:
         north = np.array([-math.sin(lat) * math.cos(lon), -math.sin(lat) * math.sin(lon),
                           math.cos(lat)])
         return up, north
-
-
-def _check_number(field: str, value: object, lo: float, hi: float, unit: str) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise SpecError(field, value, f"a number ({unit}) in [{lo:g}, {hi:g}]")
-    if not (math.isfinite(float(value)) and lo <= float(value) <= hi):
-        raise SpecError(field, value, f"a finite number ({unit}) in [{lo:g}, {hi:g}]")
 
 
 # ----------------------------------------------------------------------------- TLE
@@ -639,10 +631,10 @@ def find_best_pass(sat: Satrec, observer: Observer, start_utc: datetime | str | 
     """
     start = tle_epoch(sat) if start_utc is None else _as_utc_datetime(start_utc,
                                                                        "pass.start_utc")
-    _check_number("pass.days", days, 1e-3, _MAX_DAYS, "days")
-    _check_number("pass.min_elevation_deg", min_elevation_deg, -90.0, 90.0, "degrees")
-    _check_number("pass.max_sun_elevation_deg", max_sun_elevation_deg, -90.0, 90.0,
-                  "degrees")
+    check_number("pass.days", days, 1e-3, _MAX_DAYS, unit="days")
+    check_number("pass.min_elevation_deg", min_elevation_deg, -90.0, 90.0, unit="degrees")
+    check_number("pass.max_sun_elevation_deg", max_sun_elevation_deg, -90.0, 90.0,
+                 unit="degrees")
     min_el, max_sun = float(min_elevation_deg), float(max_sun_elevation_deg)
 
     t0 = _to_datetime64(start)
@@ -750,8 +742,8 @@ def pixel_scale_arcsec(pixel_pitch_um: float, focal_length_m: float) -> float:
 
     E.g. 2.9 um pixels binned 8x (23.2 um) at f = 8 m give ~0.598"/px.
     """
-    _check_number("camera.pixel_pitch_um", pixel_pitch_um, 1e-6, 1e6, "micrometres")
-    _check_number("camera.focal_length_m", focal_length_m, 1e-6, 1e6, "metres")
+    check_number("camera.pixel_pitch_um", pixel_pitch_um, 1e-6, 1e6, unit="micrometres")
+    check_number("camera.focal_length_m", focal_length_m, 1e-6, 1e6, unit="metres")
     return float(pixel_pitch_um) * 1e-6 / float(focal_length_m) * ARCSEC_PER_RAD
 
 
@@ -760,6 +752,6 @@ def diffraction_fwhm_arcsec(aperture_m: float, wavelength_m: float = 550e-9) -> 
 
     Informational: from the ground the seeing (r0 of a few cm) dominates.
     """
-    _check_number("camera.aperture_m", aperture_m, 1e-6, 1e3, "metres")
-    _check_number("camera.wavelength_m", wavelength_m, 1e-9, 1e-3, "metres")
+    check_number("camera.aperture_m", aperture_m, 1e-6, 1e3, unit="metres")
+    check_number("camera.wavelength_m", wavelength_m, 1e-9, 1e-3, unit="metres")
     return 1.03 * float(wavelength_m) / float(aperture_m) * ARCSEC_PER_RAD

@@ -1,8 +1,10 @@
-"""The method registry, rsobench evaluate and the leaderboard, on the real tiny dataset."""
+"""rsobench evaluate for both tasks, the restored-image store, records and the leaderboard,
+on the real tiny dataset."""
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 
@@ -10,19 +12,23 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rsobench.dataset.layout import load_index
-from rsobench.errors import SpecError
 from rsobench.bench.evaluate import evaluate
-from rsobench.dataset.exr import read_exr
 from rsobench.bench.leaderboard import build_leaderboard
-from rsobench.methods.registry import available_methods, get_method
-from rsobench.bench.metrics import mse
+from rsobench.bench.metrics import angular_error, mse
+from rsobench.bench.records import git_commit
+from rsobench.dataset.exr import read_exr
+from rsobench.dataset.layout import ROTATION_COLUMNS, load_index
+from rsobench.errors import SpecError
+from rsobench.files import sha256_file
+from rsobench.methods.store import restored_images
 
 from conftest import REPO
 
+SPLIT_DIR = ("iss-tiny-1.0.0", "nominal", "test")
+
 
 class Halve:
-    """A user's method for the module:Class path: halves the image."""
+    """A user's recovery method for the module:Class path: returns a plain array."""
 
     def __init__(self, factor: float = 0.5):
         self.params = {"factor": factor}
@@ -31,29 +37,55 @@ class Halve:
         return np.asarray(images) * self.params["factor"]
 
 
-def test_registry_names_defaults_and_errors():
-    assert {"none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov"} <= set(available_methods())
-    assert get_method("gk-tikhonov").params == {"iterations": 10, "eta": 1.01,        # baselines/gk-tikhonov.toml
-                                                "fft_precision": "float32"}
-    assert get_method("arnoldi-tikhonov").params["iterations"] == 20
-    assert get_method("hgmres", iterations=5).params["iterations"] == 5
-    assert get_method("test_evaluate:Halve", factor=0.25).params == {"factor": 0.25}
-    with pytest.raises(SpecError, match="method"):
-        get_method("richardson-lucy")
-    with pytest.raises(SpecError, match="iterations"):
-        get_method("gk-tikhonov", iterations=0)
-    with pytest.raises(SpecError, match="--param"):
-        get_method("none", colour="red")
+class FailsOnBright:
+    """A user's recovery method that returns NaN for its hard (bright) images, and info."""
+
+    task = "recovery"
+
+    def __init__(self):
+        self.params = {}
+
+    def restore(self, images, psf, noise_sigma):
+        images = np.array(images, dtype=np.float64)
+        hard = images.sum(axis=(1, 2)) > np.median(images.sum(axis=(1, 2)))
+        images[hard] = np.nan
+        return images, {"hard": hard}
 
 
-def test_evaluate_none_scores_the_degraded_images(tiny_dataset, tmp_path):
+class Identity:
+    """A user's pose method: always the identity (a valid rotation)."""
+
+    task = "pose"
+
+    def __init__(self):
+        self.params = {}
+
+    def predict(self, images):
+        return np.repeat(np.eye(3)[None], len(images), axis=0)
+
+
+class Shear:
+    """A user's pose method whose output is not a rotation for every other image."""
+
+    def __init__(self):
+        self.params = {}
+
+    def predict(self, images):
+        out = np.repeat(np.eye(3)[None], len(images), axis=0)
+        out[::2, 0, 1] = 0.3
+        return out
+
+
+def test_recovery_record_scores_the_degraded_images(tiny_dataset, tmp_path):
     result = evaluate("none", tiny_dataset, split="test", out=tmp_path, progress=False)
     record = result.record
-    assert record["record_schema_version"] == 1 and record["samples"] == 8
+    assert result.record_path == tmp_path.joinpath(*SPLIT_DIR, "recovery", "none.json")
+    assert record["record_schema_version"] == 2 and record["task"] == "recovery" and record["samples"] == 8
     assert record["dataset"]["dataset_id"] == "iss-tiny-1.0.0" and record["condition"] == "nominal"
-    assert {"mse", "psnr", "ssim", "mse_footprint"} <= set(record["metrics"])
+    assert record["failed"] == 0 and record["metrics"]["mse"]["n"] == 8
     assert {"mean", "std", "median", "q1", "q3"} <= set(record["metrics"]["mse"])
-    assert record["hardware"]["cores"] >= 1 and record["rsobench_version"]
+    assert record["inputs"] == {"noise": "estimated", "kernel": "epsf"}
+    assert record["torch"] is None          # a classical method runs no torch
     samples = pd.read_parquet(result.samples_path)
     index = load_index(tiny_dataset, "nominal").set_index("sample_id")
     row = samples.iloc[0]
@@ -61,48 +93,170 @@ def test_evaluate_none_scores_the_degraded_images(tiny_dataset, tmp_path):
     degraded = read_exr(tiny_dataset / index.loc[row.sample_id].degraded_path)
     assert row.mse == pytest.approx(mse(degraded, truth), rel=1e-9)     # 'none' scores the degraded image
     assert json.loads(result.record_path.read_text()) == record
+    stored = tmp_path.joinpath(*SPLIT_DIR) / record["restored"]["entry"] / "images.npy"
+    assert sha256_file(stored) == record["restored"]["images_sha256"]
 
 
 @pytest.mark.parametrize("method", ["gk-tikhonov", "arnoldi-tikhonov", "hgmres"])
 def test_deconvolution_beats_no_recovery_on_the_footprint(tiny_dataset, tmp_path, method):
     none = evaluate("none", tiny_dataset, split="val", out=tmp_path, progress=False).record
-    rec = evaluate(method, tiny_dataset, split="val", out=tmp_path, progress=False).record
-    assert rec["metrics"]["mse_footprint"]["mean"] < none["metrics"]["mse_footprint"]["mean"]
-    samples = pd.read_parquet(tmp_path / "iss-tiny-1.0.0" / "nominal" / "val" / f"{method}.parquet")
-    assert {"regularization", "discrepancy_met"} <= set(samples.columns)
+    result = evaluate(method, tiny_dataset, split="val", out=tmp_path, progress=False)
+    assert result.record["metrics"]["mse_footprint"]["mean"] < none["metrics"]["mse_footprint"]["mean"]
+    samples = pd.read_parquet(result.samples_path)
+    assert {"regularization", "discrepancy_met", "noise_sigma_input", "failed"} <= set(samples.columns)
+    if method == "hgmres":            # the regularization path over the 20 iterations, per image
+        assert all(len(path) == 20 for path in samples.regularization_path)
 
 
-def test_leaderboard_tables_and_plots(tiny_dataset, tmp_path):
+def test_methods_get_an_estimated_noise_figure_unless_oracle(tiny_dataset, tmp_path):
+    est = pd.read_parquet(evaluate("gk-tikhonov", tiny_dataset, split="test", out=tmp_path, progress=False)
+                          .samples_path)
+    oracle = evaluate("gk-tikhonov", tiny_dataset, split="test", out=tmp_path, noise="oracle", progress=False)
+    assert oracle.record["method"]["label"] == "gk-tikhonov-oracle-noise"
+    assert oracle.record["inputs"]["noise"] == "oracle"
+    truth = pd.read_parquet(oracle.samples_path)
+    np.testing.assert_allclose(truth.noise_sigma_input, truth.noise_sigma_true, rtol=1e-12)
+    assert not np.allclose(est.noise_sigma_input, est.noise_sigma_true, rtol=1e-9)   # not the true figure...
+    np.testing.assert_allclose(est.noise_sigma_input, est.noise_sigma_true, rtol=0.1)   # ... but close to it
+
+
+def test_effective_kernel_is_a_recorded_oracle(tiny_dataset, tmp_path):
+    result = evaluate("gk-tikhonov", tiny_dataset, split="test", out=tmp_path, kernel="effective", progress=False)
+    assert result.record["method"]["label"] == "gk-tikhonov-effective-kernel"
+    assert result.record["inputs"]["kernel"] == "effective"
+    with pytest.raises(SpecError, match="--kernel = 'halo': one of epsf, effective"):
+        evaluate("gk-tikhonov", tiny_dataset, out=tmp_path, kernel="halo", progress=False)
+    with pytest.raises(SpecError, match="--noise = 'true': one of estimated, oracle"):
+        evaluate("gk-tikhonov", tiny_dataset, out=tmp_path, noise="true", progress=False)
+
+
+def test_store_is_reused_and_recomputed_when_damaged(tiny_dataset, tmp_path):
+    first = restored_images(tiny_dataset, "gk-tikhonov", "test", results=tmp_path, progress=False)
+    again = restored_images(tiny_dataset, "gk-tikhonov", "test", results=tmp_path, progress=False)
+    assert first.computed and not again.computed and first.sha256 == again.sha256
+    np.testing.assert_array_equal(first.images, again.images)
+    other = restored_images(tiny_dataset, "gk-tikhonov", "test", params={"iterations": 5}, results=tmp_path,
+                            progress=False)
+    assert other.computed and other.folder != first.folder      # another key, another entry
+    (first.folder / "images.npy").write_bytes(b"broken")
+    repaired = restored_images(tiny_dataset, "gk-tikhonov", "test", results=tmp_path, progress=False)
+    assert repaired.computed and repaired.sha256 == first.sha256   # deterministic: the same images again
+
+
+def test_failures_are_counted_not_averaged_away(tiny_dataset, tmp_path):
+    result = evaluate("test_evaluate:FailsOnBright", tiny_dataset, split="test", out=tmp_path, progress=False)
+    samples = pd.read_parquet(result.samples_path)
+    assert result.record["failed"] == int(samples.hard.sum()) == 4
+    assert (samples.failed == samples.hard).all() and samples.mse[samples.failed].isna().all()
+    assert result.record["metrics"]["mse"]["n"] == 4
+    assert samples.failure[samples.failed].str.contains("non-finite").all()
+
+
+def test_user_recovery_returning_a_plain_array(tiny_dataset, tmp_path):
+    result = evaluate("test_evaluate:Halve", tiny_dataset, split="test", params={"factor": 0.25}, out=tmp_path,
+                      progress=False)
+    assert result.record["method"]["label"].startswith("test_evaluate-Halve-")
+    assert result.record["method"]["params"] == {"factor": 0.25} and result.record["failed"] == 0
+
+
+def test_pose_on_a_recovery_names_its_upstream_record(tiny_dataset, tmp_path):
+    result = evaluate("random", tiny_dataset, split="test", out=tmp_path, recovery="gk-tikhonov", progress=False)
+    record = result.record
+    assert result.record_path == tmp_path.joinpath(*SPLIT_DIR, "pose", "gk-tikhonov", "random.json")
+    upstream = tmp_path.joinpath(*SPLIT_DIR) / record["recovery"]["record"]
+    assert upstream == tmp_path.joinpath(*SPLIT_DIR, "recovery", "gk-tikhonov.json")   # evaluated on the way
+    assert record["recovery"]["record_sha256"] == sha256_file(upstream)
+    assert record["recovery"]["images_sha256"] == json.loads(upstream.read_text())["restored"]["images_sha256"]
+    samples = pd.read_parquet(result.samples_path)
+    index = load_index(tiny_dataset, "nominal").set_index("sample_id").loc[samples.sample_id]
+    predicted = samples[[f"{c}_pred" for c in ROTATION_COLUMNS]].to_numpy().reshape(-1, 3, 3)
+    truth = index[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)
+    np.testing.assert_allclose(samples.angular_error, angular_error(predicted, truth))
+    np.testing.assert_allclose(samples.rotation_mse, ((predicted - truth) ** 2).mean(axis=(1, 2)))
+    assert {"acc_5deg", "acc_10deg", "acc_20deg", "acc_30deg", "median"} <= set(record["metrics"]["angular_error"])
+    again = evaluate("random", tiny_dataset, split="test", out=tmp_path, recovery="gk-tikhonov", progress=False)
+    pd.testing.assert_frame_equal(pd.read_parquet(again.samples_path), samples)       # seeded
+
+
+def test_pose_outputs_that_are_not_rotations_fail(tiny_dataset, tmp_path):
+    result = evaluate("test_evaluate:Shear", tiny_dataset, split="test", out=tmp_path, progress=False)
+    samples = pd.read_parquet(result.samples_path)
+    assert result.record["failed"] == 4 and samples.angular_error[samples.failed].isna().all()
+    assert samples.failure[samples.failed].str.contains("not a rotation").all()
+    with pytest.raises(SpecError, match="--recovery = 'gk-tikhonov': only with a pose method"):
+        evaluate("none", tiny_dataset, out=tmp_path, recovery="gk-tikhonov", progress=False)
+    with pytest.raises(SpecError, match="a recovery method"):
+        evaluate("test_evaluate:Identity", tiny_dataset, out=tmp_path, recovery="random", progress=False)
+
+
+def test_leaderboard_tables_match_the_records(tiny_dataset, tmp_path):
     results = tmp_path / "results"
-    evaluate("none", tiny_dataset, split="test", out=results, progress=False)
-    evaluate("test_evaluate:Halve", tiny_dataset, split="test", out=results, progress=False)
+    none = evaluate("none", tiny_dataset, split="test", out=results, progress=False)
+    evaluate("test_evaluate:FailsOnBright", tiny_dataset, split="test", out=results, progress=False)
     evaluate("none", tiny_dataset, split="test", condition="poor-seeing", out=results, progress=False)
-    text = build_leaderboard(results, tmp_path / "board")
+    evaluate("random", tiny_dataset, split="test", out=results, progress=False)
+    old = evaluate("test_evaluate:Identity", tiny_dataset, split="test", out=results, progress=False)
+    stale = dict(old.record, created_utc="2000-01-01T00:00:00+00:00")
+    stale["metrics"] = {**old.record["metrics"], "angular_error": {**old.record["metrics"]["angular_error"],
+                                                                   "mean": 99.0}}
+    (old.record_path.parent / "copy").mkdir()
+    (old.record_path.parent / "copy" / "Identity.json").write_text(json.dumps(stale))    # an older record
     board = tmp_path / "board"
-    for suffix in (".md", ".csv", ".tex", "-boxplots.png", "-examples.png"):
-        assert (board / f"iss-tiny-1.0.0-nominal-test{suffix}").is_file()
-    assert (board / "iss-tiny-1.0.0-poor-seeing-test.md").is_file()
-    assert "| none |" in text and "test_evaluate-Halve" in text
-    table = pd.read_csv(board / "iss-tiny-1.0.0-nominal-test.csv")
-    assert list(table.method) == ["none", "test_evaluate-Halve"]
-    assert (board / "records" / "iss-tiny-1.0.0" / "nominal" / "test" / "none.json").is_file()
-    # a board inside the results folder, built twice, and a record seen twice: one row each
+    text = build_leaderboard(results, board)
+    stem = "iss-tiny-1.0.0-nominal-test"
+    for suffix in ("-recovery.md", "-recovery.csv", "-recovery.tex", "-recovery-boxplots.png",
+                   "-recovery-examples.png", "-pose.md", "-pose.csv", "-pose.tex", "-pose-violins.png"):
+        assert (board / f"{stem}{suffix}").is_file(), suffix
+    assert (board / "iss-tiny-1.0.0-poor-seeing-test-recovery.md").is_file()
+    recovery = pd.read_csv(board / f"{stem}-recovery.csv")
+    assert list(recovery.method) == ["none", "test_evaluate-FailsOnBright"]
+    assert list(recovery.failed) == [0, 4]
+    assert recovery.mse[0] == pytest.approx(none.record["metrics"]["mse"]["mean"])
+    pose = pd.read_csv(board / f"{stem}-pose.csv")
+    assert list(zip(pose.method, pose.recovery)) == [("random", "none"), ("test_evaluate-Identity", "none")]
+    assert pose.angular_error[1] == pytest.approx(old.record["metrics"]["angular_error"]["mean"])   # newest wins
+    assert "| random | none |" in text and "failed" in text
+    assert (board / "records" / "iss-tiny-1.0.0" / "nominal" / "test" / "pose" / "none" / "random.json").is_file()
+    build_leaderboard(results, results / "board")          # a board inside the results folder, built twice
     build_leaderboard(results, results / "board")
-    build_leaderboard(results, results / "board")
-    build_leaderboard(tmp_path, tmp_path / "again")      # finds results/ and board/records copies
-    again = pd.read_csv(tmp_path / "again" / "iss-tiny-1.0.0-nominal-test.csv")
-    assert list(again.method) == ["none", "test_evaluate-Halve"]
+    again = pd.read_csv(results / "board" / f"{stem}-recovery.csv")
+    assert list(again.method) == ["none", "test_evaluate-FailsOnBright"]
+    with pytest.raises(SpecError, match="--results"):
+        build_leaderboard(tmp_path / "empty", tmp_path / "b2")
+
+
+def test_classical_evaluation_imports_no_torch_bpy_or_astropy(tiny_dataset, tmp_path):
+    code = ("import sys; from rsobench.cli import main; "
+            f"code = main(['evaluate', 'gk-tikhonov', '--dataset', {str(tiny_dataset)!r}, '--out', {str(tmp_path)!r},"
+            " '--no-progress']); "
+            "print(sorted(m for m in ('torch', 'bpy', 'astropy') if m in sys.modules)); sys.exit(code)")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_git_commit_marks_a_dirty_tree():
+    commit = git_commit()
+    assert commit is None or re.fullmatch(r"[0-9a-f]{40}(-dirty)?", commit)
 
 
 def test_cli_evaluate_and_errors(tiny_dataset, tmp_path):
-    run = lambda *a: subprocess.run([sys.executable, "-m", "rsobench.cli", *a], capture_output=True, text=True,
-                                    cwd=REPO, timeout=120)
+    def run(*a):
+        return subprocess.run([sys.executable, "-m", "rsobench.cli", *a], capture_output=True, text=True,
+                              cwd=REPO, timeout=120)
+
     ok = run("evaluate", "none", "--dataset", str(tiny_dataset), "--out", str(tmp_path), "--no-progress")
     assert ok.returncode == 0, ok.stderr
     assert "PSNR" in ok.stdout and "record:" in ok.stdout
+    pose = run("evaluate", "random", "--dataset", str(tiny_dataset), "--out", str(tmp_path), "--no-progress")
+    assert pose.returncode == 0 and "angular error mean" in pose.stdout, pose.stderr
     bad = run("evaluate", "gk-tikhonov", "--dataset", str(tiny_dataset), "--param", "iterations=abc", "--no-progress")
-    assert bad.returncode == 2 and "iterations" in bad.stderr and "Traceback" not in bad.stderr
+    assert bad.returncode == 2 and "iterations = 'abc'" in bad.stderr and "Traceback" not in bad.stderr
     bad = run("evaluate", "none", "--dataset", str(tiny_dataset), "--condition", "cloudy")
-    assert bad.returncode == 2 and "condition" in bad.stderr
+    assert bad.returncode == 2 and "condition = 'cloudy'" in bad.stderr
+    bad = run("evaluate", "random", "--dataset", str(tiny_dataset), "--recovery-param", "iterations")
+    assert bad.returncode == 2 and "--recovery-param = 'iterations': key=value" in bad.stderr
     board = run("leaderboard", "--results", str(tmp_path), "--out", str(tmp_path / "board"))
-    assert board.returncode == 0 and "| none |" in board.stdout
+    assert board.returncode == 0 and "| none |" in board.stdout and "| random | none |" in board.stdout
+    empty = run("leaderboard", "--results", str(tmp_path / "nothing"), "--out", str(tmp_path / "b"))
+    assert empty.returncode == 2 and "--results" in empty.stderr

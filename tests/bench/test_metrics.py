@@ -7,8 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 from skimage.metrics import mean_squared_error, peak_signal_noise_ratio, structural_similarity
 
-from rsobench.bench.metrics import (angular_error, footprint, image_metrics, mse, paper_psnr, psnr, rotation_mse, ssim,
-                              summarize)
+from rsobench.bench.metrics import (angular_error, footprint, image_metrics, mse, paper_psnr, pose_summary, psnr,
+                                    rotation_mse, speed_orientation_score, ssim, summarize)
+from rsobench.errors import SpecError
+from rsobench.methods.pose import RandomRotation
 
 
 @pytest.fixture
@@ -57,6 +59,42 @@ def test_rotation_metrics_against_scipy():
     assert angular_error(flip, np.eye(3))[0] == pytest.approx(np.pi)
     np.testing.assert_allclose(rotation_mse(a.as_matrix(), b.as_matrix()),
                                ((a.as_matrix() - b.as_matrix()) ** 2).reshape(50, 9).mean(axis=1))
+
+
+def test_angular_error_is_precise_near_zero():
+    for angle in (1e-9, 1e-7, 1e-4):
+        small = Rotation.from_rotvec([angle, 0, 0]).as_matrix()
+        assert angular_error(small, np.eye(3))[0] == pytest.approx(angle, rel=1e-6)
+
+
+def test_angular_error_refuses_matrices_that_are_not_rotations():
+    reflection = np.diag([1.0, 1.0, -1.0])
+    with pytest.raises(SpecError, match=r"predicted = 'matrix 0: .*det -1.000000': rotation matrices"):
+        angular_error(reflection, np.eye(3))
+    sheared = np.eye(3)
+    sheared[0, 1] = 1e-3
+    with pytest.raises(SpecError, match="orthonormal within 0.0001"):
+        angular_error(np.eye(3), sheared)
+    with pytest.raises(SpecError, match=r"predicted = 'shape \(1, 2, 2\)': \(N, 3, 3\) rotation matrices"):
+        rotation_mse(np.eye(2), np.eye(3))
+
+
+def test_speed_score_and_pose_summary():
+    tiny = Rotation.from_rotvec([np.radians(0.1), 0, 0]).as_matrix()
+    big = Rotation.from_rotvec([0, np.radians(25), 0]).as_matrix()
+    scores = speed_orientation_score(np.stack([tiny, big]), np.stack([np.eye(3)] * 2))
+    assert scores[0] == 0 and scores[1] == pytest.approx(np.radians(25))
+    summary = pose_summary(np.radians([1.0, 8.0, 15.0, 25.0, np.nan]))
+    assert summary["n"] == 4
+    assert [summary[f"acc_{d}deg"] for d in (5, 10, 20, 30)] == [0.25, 0.5, 0.75, 1.0]
+
+
+def test_random_rotations_score_chance():
+    # the mean geodesic error of uniform rotations is pi/2 + 2/pi = 2.21 rad
+    predicted = RandomRotation(seed=4).predict(np.zeros((20000, 2, 2)))
+    errors = angular_error(predicted, np.repeat(np.eye(3)[None], 20000, axis=0))
+    assert errors.mean() == pytest.approx(np.pi / 2 + 2 / np.pi, abs=0.02)
+    np.testing.assert_array_equal(predicted, RandomRotation(seed=4).predict(np.zeros((20000, 2, 2))))
 
 
 def test_summarize_and_shape_errors():

@@ -235,7 +235,7 @@ def test_cli_preview_and_psf_commands(tiny_dataset, tmp_path):
     build = _cli("psf", "build", *frames, "--out", str(tmp_path / "epsf.fits"), "--max-iters", "3", "--no-progress")
     assert build.returncode == 0, build.stderr
     assert (tmp_path / "epsf.fits").is_file() and (tmp_path / "epsf.png").is_file()
-    from rsobench.sim.psf import read_psf_kernel
+    from rsobench.sim.kernel import read_psf_kernel
     assert read_psf_kernel(tmp_path / "epsf.fits").shape == (25, 25)
     bad = _cli("psf", "build", str(tmp_path / "p.png"), "--out", str(tmp_path / "x.fits"), "--no-progress")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and bad.stderr.count("\n") == 1

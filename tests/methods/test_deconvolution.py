@@ -21,12 +21,12 @@ from rsobench.methods.deconvolution import (
     arnoldi,
     arnoldi_tikhonov,
     check_images,
-    check_psf,
     gk_tikhonov,
     golub_kahan,
     hybrid_gmres,
 )
 from rsobench.errors import SpecError
+from rsobench.sim.kernel import check_kernel
 
 METHODS = [gk_tikhonov, arnoldi_tikhonov, hybrid_gmres]
 SMALL = (12, 16)
@@ -305,10 +305,10 @@ def test_beats_no_recovery_on_a_satellite(method, iss):
 # --- bad input -----------------------------------------------------------------------
 
 
-def test_check_psf_and_images_accept_good_input():
+def test_check_kernel_and_images_accept_good_input():
     psf = gaussian(5, 1.0)
-    assert check_psf(psf).dtype == np.float64
-    assert check_psf(np.full((3, 5), 1 / 15)).shape == (3, 5)  # flat: peak anywhere
+    assert check_kernel(psf).dtype == np.float64
+    assert check_kernel(np.full((3, 5), 1 / 15)).shape == (3, 5)  # flat: peak anywhere
     assert check_images(np.zeros((2, 4, 4), np.float32)).dtype == np.float32
 
 

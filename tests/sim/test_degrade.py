@@ -10,11 +10,12 @@ from astropy.io import fits
 
 from rsobench.dataset.generate import generate
 from rsobench.dataset.layout import load_index, load_manifest
-from rsobench.sim.blur import BlurOperator, check_psf
+from rsobench.sim.blur import BlurOperator
 from rsobench.sim.degrade import SensorModel, bloom, degrade_batch, effective_kernel, moffat_kernel, sensor_readout
 from rsobench.errors import SpecError
 from rsobench.dataset.exr import read_exr
-from rsobench.sim.psf import kernel_fwhm_px, read_psf_kernel
+from rsobench.sim.epsf import kernel_fwhm_px
+from rsobench.sim.kernel import check_kernel, read_psf_kernel
 from rsobench.dataset.spec import spec_from_dict
 
 from conftest import spec_dict
@@ -32,6 +33,7 @@ def test_psf_and_halo_conserve_flux():
     assert kernel.shape[0] % 2 == 1 and abs(kernel.sum() - 1) < 1e-12
     c = kernel.shape[0] // 2
     assert np.unravel_index(kernel.argmax(), kernel.shape) == (c, c)
+    np.testing.assert_array_equal(check_kernel(kernel), kernel)  # what the blur takes
     image = np.zeros((1, 200, 300))
     image[0, 90:110, 130:170] = 0.4
     blurred = BlurOperator(kernel, (200, 300)).forward(image)
@@ -94,7 +96,7 @@ def test_degrade_batch_is_per_image_deterministic():
 ])
 def test_bad_kernels_rejected(kernel, message):
     with pytest.raises(SpecError, match=message):
-        check_psf(kernel)
+        check_kernel(kernel)
 
 
 def test_dataset_degradation_columns_and_files(tiny_dataset, tiny_spec):
@@ -186,3 +188,19 @@ def test_condition_spec_errors():
     bad["conditions"]["nominal"]["stars"]["r0_m"] = -0.1
     with pytest.raises(SpecError, match="conditions.nominal.stars.r0_m"):
         spec_from_dict(bad)
+
+
+def test_observer_noise_estimate_matches_the_true_figure(tiny_dataset):
+    """The noise figure methods get comes from the degraded frame and the sensor model only;
+    the index's noise_sigma_true comes from the clean image and the drawn noise scale."""
+    from rsobench.dataset.layout import condition_sensor, load_images
+    from rsobench.sim.degrade import estimate_noise_sigma
+
+    manifest = load_manifest(tiny_dataset)
+    for condition in manifest["conditions"]:
+        rows = load_index(tiny_dataset, condition)
+        degraded = load_images(tiny_dataset, rows.degraded_path)
+        estimate = estimate_noise_sigma(degraded, condition_sensor(manifest, condition))
+        ratio = estimate / rows.noise_sigma_true.to_numpy()
+        assert np.all(np.abs(ratio - 1) < 0.1), (condition, ratio.min(), ratio.max())
+        assert abs(np.median(ratio) - 1) < 0.03

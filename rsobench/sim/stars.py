@@ -1,31 +1,29 @@
-"""The effective PSF (ePSF) that blurs the renders, built from star frames.
+"""Simulated star frames: the telescope, the turbulent atmosphere and the detector.
 
-Two halves, as in the paper (which built its ePSF from ~1,500 real stars):
+When no real star frames are given, the ePSF (:mod:`rsobench.sim.epsf`) is built from
+frames simulated here, as realistic as a real night's:
 
-1. :func:`simulate_star_frames` makes realistic star frames when no real ones are given:
-   a telescope pupil (with central obstruction) seen through von Kármán phase screens
-   (FFT screens plus subharmonics), polychromatic, long exposures (every star averages
-   many independent screens), mount jitter, pixel integration, sky, shot and read noise,
-   gain and saturation. The frames are FITS files with the header keywords a real frame
-   carries (``PIXSCALE``, ``EXPTIME``, ``GAIN``, ``RDNOISE``, ``SATURATE``) plus the
-   simulation parameters; :func:`true_mean_psf` returns the PSF that was put in.
-2. :func:`build_epsf` is the genuine pipeline, for real or simulated frames: background,
-   detection, selection of bright, isolated, unsaturated stars away from the edges,
-   cutouts and Anderson's iterative ePSF through :class:`photutils.psf.EPSFBuilder`.
-   The kernel that degrades the renders is the ePSF sampled at whole-pixel offsets:
-   odd-sized, centred, non-negative, summing to 1 (:func:`write_psf_fits`,
-   :func:`read_psf_kernel`).
+- the seeing: the Fried parameter at a wavelength and zenith angle (:func:`r0_at`) and
+  the long-exposure von Kármán seeing FWHM with Tokovinin's outer-scale correction
+  (:func:`seeing_fwhm_arcsec`, [T2002]_);
+- turbulence: Kolmogorov / von Kármán phase screens (:func:`phase_screens`): FFT screens
+  plus subharmonics for the scales beyond the grid ([LGD1992]_, as in [JG1994]_), checked
+  against the structure function (:func:`von_karman_structure_function`);
+- long exposures: a telescope pupil with a central obstruction seen through many
+  independent screens per star, polychromatic, mount jitter, pixel integration; a bank of
+  such PSFs (:func:`mean_optical_psf`, and the theory it approaches,
+  :func:`theoretical_optical_psf`);
+- the frames (:func:`simulate_star_frames`): stars at random sub-pixel positions (some in
+  close pairs), sky, shot and read noise, gain and saturation; FITS files with the header
+  keywords a real frame carries (``PIXSCALE``, ``EXPTIME``, ``GAIN``, ``RDNOISE``,
+  ``SATURATE``) plus the simulation parameters. :func:`true_mean_psf` is the PSF that was
+  put in, the truth an ePSF kernel should recover.
 
-The ePSF is the pixel-convolved PSF (Anderson & King 2000): its value at an offset is the
-fraction of a star's light that falls into a pixel at that offset from the star.
+:class:`StarFieldSpec` (the dataset spec's ``[psf]`` / ``stars`` section) holds every
+parameter. astropy is imported only inside the functions that write FITS files.
 
 References
 ----------
-.. [AK2000] Anderson, J. & King, I. R. 2000, "Toward High-Precision Astrometry with WFPC2.
-   I. Deriving an Accurate Point-Spread Function", PASP 112, 1360.
-.. [A2016] Anderson, J. 2016, "Empirical Models for the WFC3/IR PSF", WFC3 ISR 2016-12.
-.. [PU] photutils documentation, "Building an effective Point Spread Function (ePSF)",
-   https://photutils.readthedocs.io/en/stable/user_guide/epsf.html
 .. [LGD1992] Lane, R. G., Glindemann, A. & Dainty, J. C. 1992, "Simulation of a Kolmogorov
    phase screen", Waves in Random Media 2, 209.
 .. [JG1994] Johansson, E. M. & Gavel, D. T. 1994, "Simulation of stellar speckle imaging",
@@ -37,42 +35,30 @@ from __future__ import annotations
 
 import math
 import os
-import warnings
-from collections import Counter
-from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import scipy.fft
-from scipy import ndimage, special
-from scipy.interpolate import RectBivariateSpline
-from scipy.spatial import cKDTree
+from scipy import special
 
 from .. import __version__
-from ..errors import SpecError, require
-from ..files import atomic_write, sha256_file
+from ..errors import SpecError, check_number, require
+from ..files import atomic_write
+from .units import ARCSEC_PER_RAD
 
 __all__ = [
-    "EPSFResult",
     "StarFieldSpec",
-    "build_epsf",
-    "kernel_fwhm_px",
     "mean_optical_psf",
     "phase_screens",
     "r0_at",
-    "read_psf_kernel",
     "seeing_fwhm_arcsec",
     "simulate_star_frames",
     "theoretical_optical_psf",
     "true_mean_psf",
     "von_karman_structure_function",
-    "write_psf_fits",
 ]
-
-ARCSEC_PER_RAD = 180.0 / math.pi * 3600.0
-FWHM_PER_SIGMA = 2.0 * math.sqrt(2.0 * math.log(2.0))
 
 # Phase-screen constants: the von Kármán phase PSD is PSD_CONST r0^(-5/3) (f^2 + 1/L0^2)^(-11/6).
 PSD_CONST = 0.023
@@ -85,26 +71,16 @@ MAX_FFT = 1024
 # The first element of the spawn key of the PSF bank's generators; frames use (frame_index,).
 _BANK_KEY = 0x505346  # "PSF"
 
-# ePSF star selection.
-MIN_PEAK_SNR = 20.0           # "bright": peak above 20 x the background rms
-SATURATION_MARGIN = 0.95      # reject a star if any nearby pixel reaches 95% of SATURATE
-DETECT_SNR = 5.0              # detection threshold, in background rms
-FIRST_GUESS_FWHM_PX = 3.0     # FWHM guess for the first detection pass
-PREVIEW_STARS = 25
 
+def _check_tuple(field: str, values: object, allowed: str, length: int | None = None,
+                 **bounds) -> list:
+    """A tuple of ``length`` numbers (at least one if None), each through :func:`check_number`.
 
-# ----------------------------------------------------------------------------------------
-# Spec
-
-
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-
-
-def _is_real(value: object) -> bool:
-    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    The tuple is ``field`` in errors (with ``allowed``), element ``k`` is ``field[k]``.
+    """
+    require(isinstance(values, tuple) and (len(values) == length if length else len(values) > 0),
+            field, values, allowed)
+    return [check_number(f"{field}[{k}]", value, **bounds) for k, value in enumerate(values)]
 
 
 @dataclass(frozen=True)
@@ -195,57 +171,42 @@ class StarFieldSpec:
 
     def validate(self) -> None:
         """Check every field; raise :class:`SpecError` naming ``psf.<field>`` if one is bad."""
-        def positive(name: str) -> None:
-            value = getattr(self, name)
-            require(_is_real(value) and math.isfinite(value) and value > 0, f"psf.{name}",
-                   value, "a finite number > 0")
-
-        def non_negative(name: str) -> None:
-            value = getattr(self, name)
-            require(_is_real(value) and math.isfinite(value) and value >= 0, f"psf.{name}",
-                   value, "a finite number >= 0")
-
-        def integer(name: str, low: int) -> None:
-            value = getattr(self, name)
-            require(_is_int(value) and value >= low, f"psf.{name}", value,
-                   f"an integer >= {low}")
-
-        for name in ("aperture_m", "focal_length_m", "pixel_pitch_um", "r0_m", "exposure_s",
-                     "gain_e_per_adu", "full_well_e"):
-            positive(name)
-        for name in ("jitter_arcsec", "sky_e_per_px", "read_noise_e"):
-            non_negative(name)
+        for name, unit in (("aperture_m", "m"), ("focal_length_m", "m"), ("pixel_pitch_um", "um"),
+                           ("r0_m", "m"), ("exposure_s", "s"), ("gain_e_per_adu", "e-/ADU"),
+                           ("full_well_e", "e-")):
+            value = check_number(f"psf.{name}", getattr(self, name), unit=unit)
+            require(value > 0, f"psf.{name}", getattr(self, name), f"a finite number ({unit}) > 0")
+        for name, unit in (("jitter_arcsec", "arcsec"), ("sky_e_per_px", "e-/px"),
+                           ("read_noise_e", "e-")):
+            check_number(f"psf.{name}", getattr(self, name), low=0.0, unit=unit)
         for name, low in (("screens_per_star", 1), ("bank_size", 1), ("frames", 1),
                           ("stars_per_frame", 0), ("seed", 0)):
-            integer(name, low)
-        obstruction = self.central_obstruction
-        require(_is_real(obstruction) and 0 <= obstruction < 1, "psf.central_obstruction",
-               obstruction, "a fraction of the aperture diameter in [0, 1)")
-        waves = self.wavelengths_nm
-        require(isinstance(waves, tuple) and len(waves) > 0
-               and all(_is_real(w) and 100 <= w <= 20000 for w in waves),
-               "psf.wavelengths_nm", waves, "a non-empty tuple of wavelengths in 100-20000 nm")
-        zenith = self.zenith_angle_deg
-        require(_is_real(zenith) and 0 <= zenith <= 80, "psf.zenith_angle_deg", zenith,
-               "an angle in [0, 80] deg (r0 scales as cos(z)^(3/5), a plane-parallel "
-               "atmosphere)")
+            check_number(f"psf.{name}", getattr(self, name), low=low, integer=True)
+        obstruction = check_number("psf.central_obstruction", self.central_obstruction, 0.0, 1.0,
+                                   unit="fraction of the aperture diameter")
+        require(obstruction < 1, "psf.central_obstruction", self.central_obstruction,
+                "a fraction of the aperture diameter in [0, 1)")
+        waves = _check_tuple("psf.wavelengths_nm", self.wavelengths_nm,
+                             "a non-empty tuple of wavelengths (nm)", low=100.0, high=20000.0,
+                             unit="nm")
+        zenith = check_number("psf.zenith_angle_deg", self.zenith_angle_deg, 0.0, 80.0,
+                              unit="deg; r0 scales as cos(z)^(3/5), a plane-parallel atmosphere")
         outer = self.outer_scale_m
         r0_max = r0_at(self.r0_m, max(waves), zenith)
-        require(_is_real(outer) and outer >= 20 * r0_max, "psf.outer_scale_m", outer,
-               f"an outer scale >= 20 r0 = {20 * r0_max:.3g} m (r0 at {max(waves):g} nm and "
-               "the zenith angle), or inf; the von Kármán seeing formula needs L0 / r0 >= 20")
-        shape = self.frame_size_px
-        require(isinstance(shape, tuple) and len(shape) == 2
-               and all(_is_int(n) and 64 <= n <= 16384 for n in shape),
-               "psf.frame_size_px", shape, "(ny, nx), integers in 64-16384")
+        if outer != math.inf:  # inf: Kolmogorov turbulence
+            check_number("psf.outer_scale_m", outer, low=20 * r0_max,
+                         unit=f"m; or inf. L0 >= 20 r0 at {max(waves):g} nm and this zenith angle, "
+                              "for the von Kármán seeing formula")
+        shape = _check_tuple("psf.frame_size_px", self.frame_size_px, "(ny, nx) in pixels",
+                             length=2, low=64, high=16384, integer=True, unit="px")
         most = shape[0] * shape[1] // 400
         require(self.stars_per_frame <= most, "psf.stars_per_frame", self.stars_per_frame,
-               f"at most {most} stars in a {shape[0]} x {shape[1]} frame (a mean spacing of "
-               ">= 20 px, so that many stars are isolated)")
+                f"at most {most} stars in a {shape[0]} x {shape[1]} frame (a mean spacing of "
+                ">= 20 px, so that many stars are isolated)")
         flux = self.star_flux_e
-        require(isinstance(flux, tuple) and len(flux) == 2 and all(_is_real(f) for f in flux)
-               and 0 < flux[0] <= flux[1] and math.isfinite(flux[1]), "psf.star_flux_e", flux,
-               "(low, high) electrons with 0 < low <= high")
+        low, high = _check_tuple("psf.star_flux_e", flux, "(low, high) electrons", length=2,
+                                 low=0.0, unit="e-")
+        require(0 < low <= high, "psf.star_flux_e", flux, "(low, high) electrons with 0 < low <= high")
         _Sampling.from_spec(self)  # raises if the optics cannot be sampled affordably
 
 
@@ -623,8 +584,8 @@ def true_mean_psf(spec: StarFieldSpec, size: int = 25) -> np.ndarray:
     """
     spec.validate()
     sampling = _Sampling.from_spec(spec)
-    require(_is_int(size) and size % 2 == 1 and 3 <= size < sampling.fov_px, "size", size,
-           f"an odd size in 3-{sampling.fov_px - 1} px")
+    size = check_number("size", size, 3, sampling.fov_px - 1, integer=True, unit="px")
+    require(size % 2 == 1, "size", size, f"an odd size in 3-{sampling.fov_px - 1} px")
     spectrum = _psf_bank(_Optics.from_spec(spec)).mean(axis=0)
     spectrum = spectrum * _detector_transfer(spec, sampling, pixel_response=True)
     window = _crop(_to_samples(spectrum, sampling.oversampling), size)
@@ -768,9 +729,9 @@ def _render_frame(spec: StarFieldSpec, index: int, bank: np.ndarray, transfer: n
     """One frame in ADU and its star table, from ``SeedSequence(seed, spawn_key=(index,))``."""
     from astropy.table import Table
 
-    rng = np.random.default_rng(np.random.SeedSequence(spec.seed, spawn_key=(index,)))
-    ny, nx = spec.frame_size_px
-    count = spec.stars_per_frame
+    rng = np.random.default_rng(np.random.SeedSequence(int(spec.seed), spawn_key=(index,)))
+    ny, nx = (int(n) for n in spec.frame_size_px)
+    count = int(spec.stars_per_frame)
     xy, in_pair = _star_positions(rng, count, (ny, nx))
     low, high = spec.star_flux_e
     flux = np.exp(rng.uniform(math.log(low), math.log(high), count))
@@ -846,7 +807,7 @@ def simulate_star_frames(spec: StarFieldSpec, out_dir: Path, progress: bool = Fa
     bank = _psf_bank(optics, progress)
     transfer = _detector_transfer(spec, sampling, pixel_response=True)
     paths = []
-    for index in tqdm(range(spec.frames), desc="star frames", disable=not progress):
+    for index in tqdm(range(int(spec.frames)), desc="star frames", disable=not progress):
         data, table = _render_frame(spec, index, bank, transfer, sampling)
         path = out_dir / f"stars-{index:04d}.fits"
         hdus = fits.HDUList([fits.PrimaryHDU(data, _frame_header(spec, index, sampling)),
@@ -855,407 +816,3 @@ def simulate_star_frames(spec: StarFieldSpec, out_dir: Path, progress: bool = Fa
         paths.append(path)
     return paths
 
-
-# ----------------------------------------------------------------------------------------
-# ePSF from frames
-
-
-@dataclass(frozen=True)
-class EPSFResult:
-    """An ePSF built from star frames.
-
-    Attributes
-    ----------
-    kernel : numpy.ndarray
-        The blur kernel at the frames' pixel scale: odd-sized, centred, non-negative,
-        summing to 1 (the ePSF at whole-pixel offsets).
-    epsf : numpy.ndarray
-        The oversampled ePSF from photutils (``cutout_px * oversampling + 1`` wide).
-    oversampling : int
-        The ePSF's oversampling.
-    n_stars : int
-        Stars that the ePSF was built from.
-    fwhm_px : float
-        FWHM of the kernel (pixels), see :func:`kernel_fwhm_px`.
-    source_sha256 : list of str
-        sha256 of each input frame file.
-    stars : numpy.ndarray
-        ``(k, n, n)`` sample (up to 25, spread from the brightest to the faintest) of the
-        star cutouts used, each divided by its flux.
-    """
-
-    kernel: np.ndarray
-    epsf: np.ndarray
-    oversampling: int
-    n_stars: int
-    fwhm_px: float
-    source_sha256: list[str]
-    stars: np.ndarray
-
-
-def _read_image(path: Path, field: str):
-    """The first 2-D image HDU of a FITS file as float64, with its header (and primary's).
-
-    Raises :class:`SpecError` naming ``field`` if the file is missing, not FITS, or holds
-    no 2-D image.
-    """
-    from astropy.io import fits
-
-    path = Path(path)
-    allowed = "a readable FITS file holding a 2-D image"
-    if not path.is_file():
-        raise SpecError(field, str(path), f"no such file; {allowed}")
-    try:
-        with fits.open(path, memmap=False) as hdul:
-            for hdu in hdul:
-                if hdu.is_image and hdu.data is not None and hdu.data.ndim == 2:
-                    header = hdul[0].header.copy()
-                    header.update(hdu.header)
-                    return np.asarray(hdu.data, dtype=np.float64), header
-            shapes = [None if h.data is None else getattr(h.data, "shape", None) for h in hdul]
-    except (OSError, ValueError, TypeError, IndexError) as err:
-        raise SpecError(field, str(path), f"{allowed} ({type(err).__name__}: {err})") from None
-    raise SpecError(field, str(path), f"{allowed}; its HDUs hold {shapes}")
-
-
-def _header_float(header, key: str) -> float | None:
-    value = header.get(key)
-    return float(value) if _is_real(value) and math.isfinite(value) and value > 0 else None
-
-
-def _background(data: np.ndarray):
-    """Background and its rms (photutils ``Background2D``, sources masked).
-
-    Sources are masked first: pixels above a 3-sigma-clipped median + 3 rms, grown by 5 px.
-    Boxes of 64 px (or 1/4 of a smaller frame), median background, 3 x 3 median filter.
-    """
-    from astropy.stats import SigmaClip, sigma_clipped_stats
-    from photutils.background import Background2D, MedianBackground
-
-    _, median, std = sigma_clipped_stats(data, sigma=3.0)
-    mask = ndimage.binary_dilation(data > median + 3 * std, iterations=5)
-    box = min(64, max(8, min(data.shape) // 4))
-    bkg = Background2D(data, box, mask=mask, filter_size=3, sigma_clip=SigmaClip(sigma=3.0),
-                       bkg_estimator=MedianBackground(), exclude_percentile=50)
-    return bkg.background, float(bkg.background_rms_median)
-
-
-def _detect(data: np.ndarray, rms: float):
-    """Detected sources (an astropy table with ``xcentroid, ycentroid, peak, flux``) or None.
-
-    Two passes: ``IRAFStarFinder`` with a 3 px FWHM guess measures the stars' FWHM (median
-    of its moment FWHMs); ``DAOStarFinder`` then detects at 5 x rms with that FWHM.
-    Saturated stars need not be detected: selection looks for saturated pixels directly.
-    """
-    from photutils.detection import DAOStarFinder, IRAFStarFinder
-
-    from photutils.utils.exceptions import NoDetectionsWarning
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", NoDetectionsWarning)  # reported by build_epsf
-        first = IRAFStarFinder(threshold=2 * DETECT_SNR * rms, fwhm=FIRST_GUESS_FWHM_PX,
-                               minsep_fwhm=2.5)(data)
-        fwhm = FIRST_GUESS_FWHM_PX
-        if first is not None and len(first) >= 3:
-            fwhm = float(np.clip(np.median(first["fwhm"]), 1.0, 20.0))
-        return DAOStarFinder(threshold=DETECT_SNR * rms, fwhm=fwhm)(data)
-
-
-def _select(sources, data: np.ndarray, data_sub: np.ndarray, rms: float,
-            saturation: float, cutout_px: int) -> tuple[np.ndarray, Counter]:
-    """Indices of bright, isolated, unsaturated sources away from the edges, and reasons.
-
-    - edge: the centre is closer than ``cutout_px // 2 + 1`` px to an edge;
-    - crowded: another detected source lies within ``cutout_px`` px;
-    - saturated: a pixel within ``cutout_px`` px (a box) reaches ``SATURATION_MARGIN``
-      times the saturation level (this also catches undetected saturated neighbours);
-    - faint: the peak is below ``MIN_PEAK_SNR`` times the background rms.
-    """
-    x = np.asarray(sources["xcentroid"], dtype=float)
-    y = np.asarray(sources["ycentroid"], dtype=float)
-    ny, nx = data.shape
-    margin = cutout_px // 2 + 1
-    saturated_px = ndimage.maximum_filter(data >= SATURATION_MARGIN * saturation,
-                                          size=2 * cutout_px + 1, mode="constant")
-    xy = np.column_stack([x, y])
-    nearest = cKDTree(xy).query(xy, k=2)[0][:, 1] if len(xy) > 1 else np.full(len(xy), np.inf)
-    reasons: Counter = Counter()
-    keep = []
-    for i in range(len(x)):
-        ix, iy = int(round(x[i])), int(round(y[i]))
-        if not (margin <= x[i] <= nx - 1 - margin and margin <= y[i] <= ny - 1 - margin):
-            reasons["edge"] += 1
-        elif nearest[i] < cutout_px:
-            reasons["crowded"] += 1
-        elif saturated_px[iy, ix]:
-            reasons["saturated"] += 1
-        elif data_sub[iy - 1:iy + 2, ix - 1:ix + 2].max() < MIN_PEAK_SNR * rms:
-            reasons["faint"] += 1
-        else:
-            keep.append(i)
-    return np.asarray(keep, dtype=int), reasons
-
-
-def _kernel_from_epsf(epsf: np.ndarray, oversampling: int, kernel_px: int) -> np.ndarray:
-    """Sample the ePSF at whole-pixel offsets, clip negatives, renormalise to sum 1."""
-    centre = (epsf.shape[0] - 1) // 2
-    half = kernel_px // 2
-    index = centre + oversampling * np.arange(-half, half + 1)
-    kernel = np.clip(epsf[np.ix_(index, index)], 0.0, None)
-    return kernel / kernel.sum()
-
-
-def build_epsf(frames: Sequence[Path], oversampling: int = 2, cutout_px: int = 25,
-               kernel_px: int = 25, maxiters: int = 10, max_stars: int | None = None,
-               progress: bool = False) -> EPSFResult:
-    """Build an ePSF from star frames with Anderson's method ([AK2000]_, [A2016]_, [PU]_).
-
-    For each frame (the first 2-D image HDU of a FITS file; real or simulated):
-
-    1. background: photutils ``Background2D`` with sources masked (:func:`_background`);
-    2. detection: ``IRAFStarFinder`` to measure the FWHM, then ``DAOStarFinder`` at 5 x
-       the background rms (:func:`_detect`);
-    3. selection (:func:`_select`): bright (peak >= 20 x rms), isolated (no other source
-       within ``cutout_px``), unsaturated (no pixel within ``cutout_px`` reaching 95% of
-       ``SATURATE`` from the header; without ``SATURATE``, of the frame's maximum pixel
-       value, so the brightest star of each such frame is given up) and at least
-       ``cutout_px // 2 + 1`` px from the edges; the brightest ``max_stars`` overall;
-    4. cutouts of ``cutout_px`` from the background-subtracted frame
-       (``extract_stars`` on an ``NDData`` whose uncertainty is the background rms plus
-       the stars' shot noise when ``GAIN`` is in the header).
-
-    Then ``EPSFBuilder(oversampling, maxiters, EPSFFitter(fit_boxsize=5))``, which
-    alternates ePSF estimation (sigma-clipped mean of the stars' residuals on the
-    oversampled grid, smoothing, recentring) and fitting the star positions and fluxes.
-    The kernel is the ePSF at whole-pixel offsets through its centre (every
-    ``oversampling``-th sample), negatives clipped, renormalised to sum 1.
-
-    Parameters
-    ----------
-    frames : sequence of pathlib.Path
-        FITS star frames.
-    oversampling : int, optional
-        ePSF oversampling (2 rebuilt a known PSF best; 4 was noisier).
-    cutout_px : int, optional
-        Odd cutout size (pixels).
-    kernel_px : int, optional
-        Odd kernel size (pixels), at most ``cutout_px``.
-    maxiters : int, optional
-        EPSFBuilder iterations.
-    max_stars : int or None, optional
-        Use at most this many of the brightest selected stars.
-    progress : bool, optional
-        Show progress bars.
-
-    Raises
-    ------
-    SpecError
-        For bad arguments; a frame that is missing, not a 2-D FITS image or holds NaNs
-        (field ``frames``); no usable star in any frame (with what was detected and why
-        each was rejected).
-    """
-    from astropy.nddata import NDData, StdDevUncertainty
-    from astropy.table import Table
-    from photutils.psf import EPSFBuilder, EPSFFitter, EPSFStars, extract_stars
-    from tqdm.auto import tqdm
-
-    frames = [Path(f) for f in frames]
-    require(len(frames) > 0, "frames", frames, "at least one FITS star frame")
-    require(_is_int(oversampling) and 1 <= oversampling <= 8, "oversampling", oversampling,
-           "an integer in 1-8")
-    require(_is_int(cutout_px) and cutout_px % 2 == 1 and cutout_px >= 7, "cutout_px",
-           cutout_px, "an odd integer >= 7")
-    require(_is_int(kernel_px) and kernel_px % 2 == 1 and 3 <= kernel_px <= cutout_px,
-           "kernel_px", kernel_px, f"an odd integer in 3-{cutout_px} (cutout_px)")
-    require(_is_int(maxiters) and maxiters >= 1, "maxiters", maxiters, "an integer >= 1")
-    require(max_stars is None or (_is_int(max_stars) and max_stars >= 1), "max_stars",
-           max_stars, "None or an integer >= 1")
-
-    candidates = []  # (DAOStarFinder flux, order, EPSFStar): only cutouts are kept
-    hashes = []
-    detected, reasons = 0, Counter()
-    for path in tqdm(frames, desc="star frames", disable=not progress):
-        data, header = _read_image(path, "frames")
-        bad = int(np.count_nonzero(~np.isfinite(data)))
-        require(bad == 0, "frames", str(path),
-               f"finite pixel values (it has {bad} NaN/inf pixels; mask or interpolate them)")
-        hashes.append(sha256_file(path))
-        background, rms = _background(data)
-        data_sub = data - background
-        sources = _detect(data_sub, rms)
-        if sources is None:
-            continue
-        detected += len(sources)
-        saturation = _header_float(header, "SATURATE") or float(data.max())
-        keep, why = _select(sources, data, data_sub, rms, saturation, cutout_px)
-        reasons += why
-        if len(keep) == 0:
-            continue
-        gain = _header_float(header, "GAIN")
-        variance = rms**2 + (np.clip(data_sub, 0, None) / gain if gain else 0.0)
-        image = NDData(data_sub, uncertainty=StdDevUncertainty(np.sqrt(variance)))
-        catalog = Table({"x": sources["xcentroid"][keep], "y": sources["ycentroid"][keep]})
-        for flux, star in zip(sources["flux"][keep], extract_stars(image, catalog, size=cutout_px),
-                              strict=True):
-            candidates.append((float(flux), len(candidates), star))
-
-    if not candidates:
-        why = ", ".join(f"{count} {reason}" for reason, count in sorted(reasons.items()))
-        raise SpecError("frames", [str(f) for f in frames],
-                        f"at least one usable star; {detected} sources detected in "
-                        f"{len(frames)} frame(s), none usable ({why or 'nothing to reject'}). "
-                        f"Usable: peak >= {MIN_PEAK_SNR:g} x background rms, no other source "
-                        f"within {cutout_px} px, no pixel >= {SATURATION_MARGIN:g} x SATURATE "
-                        f"nearby, >= {cutout_px // 2 + 1} px from the edges")
-    candidates.sort(key=lambda c: (-c[0], c[1]))
-    stars = EPSFStars([star for _, _, star in candidates[:max_stars]])
-
-    builder = EPSFBuilder(oversampling=oversampling, maxiters=maxiters, progress_bar=progress,
-                          fitter=EPSFFitter(fit_boxsize=5))
-    try:
-        epsf, fitted = builder(stars)
-    except ValueError as err:  # "The ePSF fitting failed for all stars."
-        raise SpecError("frames", [str(f) for f in frames],
-                        f"frames whose {len(stars)} selected stars can be fitted ({err})") from None
-    used = sorted(fitted.all_good_stars, key=lambda star: -star.flux)
-    sample = np.linspace(0, len(used) - 1, min(PREVIEW_STARS, len(used))).round().astype(int)
-    kernel = _kernel_from_epsf(np.asarray(epsf.data, dtype=float), oversampling, kernel_px)
-    return EPSFResult(kernel=kernel, epsf=np.asarray(epsf.data, dtype=float),
-                      oversampling=oversampling, n_stars=len(used),
-                      fwhm_px=kernel_fwhm_px(kernel), source_sha256=hashes,
-                      stars=np.stack([used[i].data / used[i].flux for i in sample]))
-
-
-# ----------------------------------------------------------------------------------------
-# Kernel files
-
-
-def kernel_fwhm_px(kernel: np.ndarray) -> float:
-    """FWHM of a sampled PSF, in its samples: the half-maximum area's equivalent diameter.
-
-    The PSF is interpolated with a bicubic spline at 1/10 of a sample; the FWHM is
-    ``2 sqrt(A / pi)`` with ``A`` the area of the connected region, around the maximum,
-    where the interpolated PSF is at least half its maximum. Model-free (no Gaussian or
-    Moffat shape is assumed) and, for an elliptical PSF, the geometric mean of the two
-    axes' FWHM.
-    """
-    kernel = np.asarray(kernel, dtype=float)
-    require(kernel.ndim == 2 and min(kernel.shape) >= 4 and np.isfinite(kernel).all()
-           and kernel.max() > 0, "kernel", kernel.shape,
-           "a finite 2-D array, at least 4 x 4, with a positive maximum")
-    rows, cols = np.nonzero(kernel >= 0.2 * kernel.max())
-    y0, y1 = max(rows.min() - 2, 0), min(rows.max() + 3, kernel.shape[0])
-    x0, x1 = max(cols.min() - 2, 0), min(cols.max() + 3, kernel.shape[1])
-    spline = RectBivariateSpline(np.arange(kernel.shape[0]), np.arange(kernel.shape[1]), kernel)
-    step = 0.1
-    fine = spline(np.arange(y0, y1 - 1 + step / 2, step), np.arange(x0, x1 - 1 + step / 2, step))
-    labels, _ = ndimage.label(fine >= 0.5 * fine.max())
-    peak = labels[np.unravel_index(np.argmax(fine), fine.shape)]
-    area = np.count_nonzero(labels == peak) * step**2
-    return 2.0 * math.sqrt(area / math.pi)
-
-
-def _write_preview(result: EPSFResult, path: Path) -> None:
-    """PNG: a 5 x 5 grid of the sample of stars used and the ePSF, log stretch."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.colors import LogNorm
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(11, 5.2), layout="constrained")
-    FigureCanvasAgg(fig)
-    left, right = fig.subfigures(1, 2, width_ratios=(1, 1))
-    grid = left.subplots(5, 5)
-    for k, ax in enumerate(grid.flat):
-        ax.set_axis_off()
-        if k < len(result.stars):
-            star = result.stars[k]
-            peak = star.max()
-            ax.imshow(np.clip(star, peak * 1e-3, None), origin="lower", cmap="magma",
-                      norm=LogNorm(vmin=peak * 1e-3, vmax=peak))
-    left.suptitle(f"{len(result.stars)} of the {result.n_stars} stars used (log stretch)")
-    ax = right.subplots()
-    epsf = result.epsf
-    ax.imshow(np.clip(epsf, epsf.max() * 1e-4, None), origin="lower", cmap="magma",
-              norm=LogNorm(vmin=epsf.max() * 1e-4, vmax=epsf.max()))
-    ax.set_title(f"ePSF from {result.n_stars} stars, oversampling {result.oversampling}\n"
-                 f"kernel FWHM {result.fwhm_px:.2f} px (log stretch)")
-    ax.set_xlabel("x (oversampled px)")
-    ax.set_ylabel("y (oversampled px)")
-    atomic_write(Path(path), lambda tmp: fig.savefig(tmp, format="png", dpi=100))
-
-
-def write_psf_fits(result: EPSFResult, path: Path, preview: Path | None = None) -> None:
-    """Write the kernel (primary HDU) and the oversampled ePSF (extension ``EPSF``).
-
-    Header: ``NSTARS``, ``OVERSAMP``, ``FWHMPX``, ``KERNSIZE``, ``CUTOUT``, ``NSRC`` and
-    ``SRC0001``... (sha256 of each source frame), ``PSFMETH``, ``CREATOR``. Written to a
-    temporary name, then renamed. With ``preview``, also a PNG of 25 stars used and the
-    ePSF (as the paper's figures), log stretch.
-    """
-    import photutils
-    from astropy.io import fits
-
-    header = fits.Header()
-    header["NSTARS"] = (result.n_stars, "stars the ePSF was built from")
-    header["OVERSAMP"] = (result.oversampling, "ePSF oversampling")
-    header["FWHMPX"] = (round(result.fwhm_px, 4), "[px] kernel FWHM (half-max area)")
-    header["KERNSIZE"] = (result.kernel.shape[0], "[px] kernel size")
-    header["CUTOUT"] = (result.stars.shape[-1], "[px] star cutout size")
-    header["PSFMETH"] = ("Anderson ePSF", "Anderson & King 2000; photutils EPSFBuilder")
-    header["CREATOR"] = (f"rsobench {__version__}, photutils {photutils.__version__}",
-                         "software")
-    header["NSRC"] = (len(result.source_sha256), "source frames")
-    for k, digest in enumerate(result.source_sha256, start=1):
-        header[f"SRC{k:04d}"] = digest  # sha256 of source frame k (no room for a comment)
-    hdus = fits.HDUList([fits.PrimaryHDU(result.kernel.astype(np.float64), header),
-                         fits.ImageHDU(result.epsf.astype(np.float64), name="EPSF")])
-    atomic_write(Path(path), lambda tmp: hdus.writeto(tmp))
-    if preview is not None:
-        _write_preview(result, preview)
-
-
-def read_psf_kernel(path: Path) -> np.ndarray:
-    """Load and check a PSF kernel FITS file (written by :func:`write_psf_fits` or a user's).
-
-    The kernel is the first 2-D image HDU. It must be odd-sized on both axes, finite,
-    non-negative (negatives down to -1e-6 x its maximum are clipped to 0), centred (its
-    centroid within 0.5 px of the central pixel on both axes) and sum to 1 within 1e-3
-    (it is then renormalised to 1 exactly; beyond 1e-6 with a warning).
-
-    Returns
-    -------
-    numpy.ndarray
-        The kernel, float64, summing to 1.
-
-    Raises
-    ------
-    SpecError
-        Naming ``psf.file``, the path and what is allowed, for each violation.
-    """
-    field = "psf.file"
-    kernel, _ = _read_image(path, field)
-    where = str(path)
-    ny, nx = kernel.shape
-    require(ny % 2 == 1 and nx % 2 == 1, field, where,
-           f"a kernel with odd sizes (a central pixel); it is {ny} x {nx}")
-    require(bool(np.isfinite(kernel).all()), field, where, "finite kernel values (it has NaN/inf)")
-    peak = float(kernel.max())
-    require(peak > 0, field, where, "a kernel with a positive maximum")
-    low = float(kernel.min())
-    require(low >= -1e-6 * peak, field, where,
-           f"non-negative kernel values (down to -1e-6 x max); its minimum is {low:.3g} "
-           f"(max {peak:.3g})")
-    kernel = np.clip(kernel, 0.0, None)
-    total = float(kernel.sum())
-    require(abs(total - 1.0) <= 1e-3, field, where,
-           f"a kernel that sums to 1 (within 1e-3); it sums to {total:.6g}")
-    if abs(total - 1.0) > 1e-6:
-        warnings.warn(f"{where}: PSF kernel sums to {total:.6g}; renormalised to 1",
-                      stacklevel=2)
-    kernel = kernel / total
-    cy = float((kernel.sum(axis=1) * np.arange(ny)).sum()) - (ny - 1) / 2
-    cx = float((kernel.sum(axis=0) * np.arange(nx)).sum()) - (nx - 1) / 2
-    require(abs(cx) <= 0.5 and abs(cy) <= 0.5, field, where,
-           f"a centred kernel (centroid within 0.5 px of the central pixel); its centroid is "
-           f"off by ({cx:+.3f}, {cy:+.3f}) px in (x, y)")
-    return kernel

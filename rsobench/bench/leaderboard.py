@@ -172,7 +172,7 @@ def box_plots(samples: dict[str, pd.DataFrame], path: Path, title: str) -> None:
 def violin_plots(samples: dict[tuple[str, str], pd.DataFrame], path: Path, title: str) -> None:
     """Violin plots of angular error per recovery variant, one panel per pose method."""
     methods = list(dict.fromkeys(m for m, _ in samples))
-    fig = new_figure(max(4.0, 1.3 * max(sum(1 for k in samples if k[0] == m) for m in methods) + 1.5),
+    fig = new_figure(max(7.0, 1.3 * max(sum(1 for k in samples if k[0] == m) for m in methods) + 1.5),
                      3.2 * len(methods), layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(methods), 1, squeeze=False)[:, 0])
     for ax, method in zip(axes, methods):
@@ -181,7 +181,7 @@ def violin_plots(samples: dict[tuple[str, str], pd.DataFrame], path: Path, title
         shown = [i for i, d in enumerate(data) if len(d)]
         if shown:
             ax.violinplot([data[i] for i in shown], positions=[i + 1 for i in shown], showmedians=True)
-        ax.axhline(np.pi / 2 + 2 / np.pi, color="grey", lw=0.8, ls="--", label="chance (2.21 rad)")
+        ax.axhline(np.pi / 2 + 2 / np.pi, color="grey", lw=0.8, ls="--", label="chance: mean 2.21 rad")
         ax.set_xticks(range(1, len(keys) + 1), [k[1] for k in keys], rotation=20, ha="right", fontsize=8)
         ax.set_ylim(0, np.pi)
         ax.set_ylabel("angular error (rad)")

@@ -17,11 +17,14 @@ $(STAMP): pyproject.toml
 
 DEMO_DATASET := data/iss-small-1.0.0
 RECOVERY := none arnoldi-tikhonov hgmres gk-tikhonov
+LEARNED := unet gk-unet
 POSE := random
 
 demo: $(STAMP)
 	$(BIN)/rsobench generate --out data
 	for method in $(RECOVERY); do $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
+	for method in $(LEARNED); do $(BIN)/rsobench train $$method --dataset $(DEMO_DATASET) --out checkpoints --results results \
+		&& $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
 	for method in $(POSE); do $(BIN)/rsobench evaluate $$method --recovery none --dataset $(DEMO_DATASET) --out results || exit 1; done
 	$(BIN)/rsobench leaderboard --results results --out results/leaderboard
 
@@ -34,6 +37,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_psf.py
 	$(BIN)/python benchmarks/bench_deconvolution.py
 	$(BIN)/python benchmarks/bench_import.py
+	$(BIN)/python benchmarks/bench_unet.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -134,8 +134,11 @@ def parse_params(items: list[str], option: str = "--param") -> dict:
 def _evaluate(args) -> int:
     from .bench.evaluate import evaluate
 
+    params = parse_params(args.param)
+    if args.checkpoint:
+        params["checkpoint"] = args.checkpoint
     result = evaluate(args.method, args.dataset, split=args.split, condition=args.condition,
-                      params=parse_params(args.param), out=args.out, batch_size=args.batch_size,
+                      params=params, out=args.out, batch_size=args.batch_size,
                       progress=not args.no_progress, recovery=args.recovery,
                       recovery_params=parse_params(args.recovery_param, "--recovery-param"),
                       noise=args.noise, kernel=args.kernel)
@@ -156,6 +159,19 @@ def _evaluate(args) -> int:
               f"{a['mean']:.3f} rad (std {a['std']:.3f}), median {a['median']:.3f}, within 30 deg "
               f"{100 * a['acc_30deg']:.0f}%; rotation MSE {m['rotation_mse']['mean']:.4f}")
     print(f"record: {result.record_path}")
+    return 0
+
+
+def _train(args) -> int:
+    from .learn.train import train
+
+    result = train(args.method, args.dataset, condition=args.condition, params=parse_params(args.param),
+                   epochs=args.epochs, batch_size=args.batch_size, out=args.out, device=args.device, seed=args.seed,
+                   progress=not args.no_progress, results=args.results)
+    how = "stopped early (patience)" if result.stopped_early else f"{result.epochs} epochs"
+    resumed = f", resumed after epoch {result.resumed_from}" if result.resumed_from else ""
+    print(f"{args.method}: {how}{resumed}; best val loss {result.best_val_loss:.3e} at epoch {result.best_epoch}")
+    print(f"checkpoints: {result.best} (best), {result.last} (last); log: {result.log}")
     return 0
 
 
@@ -262,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")
     ev.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                     help="method parameter over the baseline's defaults (repeatable), e.g. iterations=10")
+    ev.add_argument("--checkpoint", default=None,
+                    help="learned methods: a checkpoint of rsobench train (default: the best one of the preset "
+                         "under checkpoints/<dataset>/<condition>/)")
     ev.add_argument("--recovery", default="none",
                     help="pose methods: the recovery method whose output they see (none: the degraded images)")
     ev.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
@@ -275,6 +294,24 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--batch-size", type=int, default=8, help="images per restore call")
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(run=_evaluate)
+
+    tr = sub.add_parser("train", formatter_class=fmt, help="train a learned recovery method (unet, gk-unet)",
+                        description="Train unet (on degraded images) or gk-unet (on GK-Tikhonov restorations) on "
+                                    "a dataset's train split, selecting on val; the same command resumes a run "
+                                    "that was stopped.")
+    tr.add_argument("method", choices=["unet", "gk-unet"], help="the learned method")
+    tr.add_argument("--dataset", required=True, help="dataset folder")
+    tr.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")
+    tr.add_argument("--epochs", type=int, default=None, help="epochs (default: the preset's)")
+    tr.add_argument("--batch-size", type=int, default=None, help="images per step (default: the preset's)")
+    tr.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="preset=cpu|paper, or any setting of baselines/<method>.toml (repeatable)")
+    tr.add_argument("--out", default="checkpoints", help="checkpoint folder")
+    tr.add_argument("--device", default="auto", help="auto, cpu or cuda")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the weights, batch order and augmentation")
+    tr.add_argument("--results", default="results", help="results folder whose restored-image store gk-unet reads")
+    tr.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    tr.set_defaults(run=_train)
 
     lb = sub.add_parser("leaderboard", formatter_class=fmt, help="tables and plots from evaluation records",
                         description="Write Markdown, CSV and LaTeX tables, box plots and best/worst "

@@ -223,11 +223,18 @@ class BaselineConfig:
         One line about the method.
     params : dict
         Default constructor parameters (the ``[params]`` table).
+    presets : dict
+        Learned methods: named sets of architecture and training settings
+        (``[presets.<name>]``), chosen by the ``preset`` parameter.
+    train : dict
+        Learned methods: the training recipe shared by the presets (``[train]``).
     """
 
     method: str
     description: str = ""
     params: dict = field(default_factory=dict)
+    presets: dict = field(default_factory=dict)
+    train: dict = field(default_factory=dict)
 
 
 def load_baseline(name_or_path: str | Path) -> BaselineConfig:

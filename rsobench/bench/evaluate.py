@@ -30,7 +30,7 @@ from ..dataset.layout import ROTATION_COLUMNS, load_images
 from ..errors import SpecError
 from ..files import sha256_file, write_npz, write_parquet
 from ..methods.base import method_task
-from ..methods.registry import get_method
+from ..methods.registry import get_method, method_class
 from ..methods.store import check_run_options, method_label, restored_images, split_rows
 from .metrics import (angular_error, check_rotations, image_metrics, pose_summary, rotation_mse,
                       speed_orientation_score, summarize)
@@ -79,17 +79,16 @@ def evaluate(method: str, dataset: str | Path, split: str = "test", condition: s
         The deconvolution kernel recovery methods get.
     """
     check_run_options(split, noise, kernel, batch_size)
-    instance = get_method(method, **(params or {}))
-    if method_task(instance, method) == "recovery":
+    if method_task(method_class(method), method) == "recovery":
         if recovery != "none" or recovery_params:
             raise SpecError("--recovery", recovery, "only with a pose method (this is a recovery method)")
-        return _evaluate_recovery(method, instance, dataset, split, condition, params, out, batch_size, progress,
-                                  noise, kernel)
+        return _evaluate_recovery(method, dataset, split, condition, params, out, batch_size, progress, noise, kernel)
+    instance = get_method(method, task="pose", **(params or {}))
     return _evaluate_pose(method, instance, dataset, split, condition, params, out, batch_size, progress,
                           recovery, recovery_params or {}, noise, kernel)
 
 
-def _evaluate_recovery(method, instance, dataset, split, condition, params, out, batch_size, progress,
+def _evaluate_recovery(method, dataset, split, condition, params, out, batch_size, progress,
                        noise, kernel) -> EvaluateResult:
     wall = time.perf_counter()
     folder = Path(dataset)
@@ -110,7 +109,7 @@ def _evaluate_recovery(method, instance, dataset, split, condition, params, out,
     samples_path = path.with_suffix(".parquet")
     write_parquet(samples_path, table)
     _write_examples(path.with_name(f"{label}.examples.npz"), table, rows, restored.images, clean, folder)
-    record = new_record(manifest, condition, split, "recovery", method, label, instance)
+    record = new_record(manifest, condition, split, "recovery", method, label, restored.method)
     record.update({
         "inputs": {"noise": noise, "kernel": kernel},
         "metrics": {name: summarize(table[name]) for name in RECOVERY_METRICS},
@@ -139,9 +138,8 @@ def _evaluate_pose(method, instance, dataset, split, condition, params, out, bat
     upstream_path = record_path(out, manifest["dataset_id"], condition, split, "recovery", restored.entry["label"])
     upstream = load_record(upstream_path) if upstream_path.is_file() else None
     if upstream is None or upstream.get("restored", {}).get("images_sha256") != restored.sha256:
-        upstream = _evaluate_recovery(recovery, get_method(recovery, task="recovery", **recovery_params), folder,
-                                      split, condition, recovery_params, out, batch_size, progress, noise,
-                                      kernel).record
+        upstream = _evaluate_recovery(recovery, folder, split, condition, recovery_params, out, batch_size,
+                                      progress, noise, kernel).record
 
     usable = ~restored.samples.failed.to_numpy(bool)
     n = len(rows)
@@ -172,7 +170,7 @@ def _evaluate_pose(method, instance, dataset, split, condition, params, out, bat
         table[name] = values
     table[PRED_COLUMNS] = predicted.reshape(n, 9)
 
-    label = method_label(method, params)
+    label = method_label(method, instance.params if hasattr(instance, "params") else params)
     path = record_path(out, manifest["dataset_id"], condition, split, "pose", label, restored.entry["label"])
     samples_path = path.with_suffix(".parquet")
     write_parquet(samples_path, table)

@@ -29,7 +29,7 @@ from ..files import atomic_write, copy_file
 from ..figures import STRETCH, new_figure, object_window, save_figure, show_image
 from .records import find_records, load_record, split_dir
 
-RECOVERY_ORDER = ("none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov", "unet", "gk-unet")
+RECOVERY_ORDER = ("none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov", "gk-unet", "unet")
 POSE_ORDER = ("random", "nearest-train", "resnet18-svd", "resnet50-svd")
 RECOVERY_COLUMNS = [("mse", "MSE", "{:.3e}"), ("psnr", "PSNR (dB)", "{:.2f}"), ("ssim", "SSIM", "{:.4f}"),
                     ("mse_footprint", "MSE fp", "{:.3e}"), ("psnr_footprint", "PSNR fp (dB)", "{:.2f}"),

@@ -10,7 +10,8 @@ Every record holds: ``record_schema_version``, ``task``, ``dataset`` (name, vers
 spec sha256), ``condition``, ``split``, ``method`` (name, label, class, resolved
 parameters), metric summaries with the number of images they were taken over,
 ``samples``, ``failed``, time per image, ``hardware``, ``torch`` (version and device,
-for a method that runs torch), ``rsobench_version``, ``git_commit`` (``-dirty`` when the
+for a method that runs torch), ``checkpoint`` (path, sha256 and training provenance of
+a learned method), ``rsobench_version``, ``git_commit`` (``-dirty`` when the
 checkout had uncommitted changes), ``created_utc`` and ``results_file``.
 """
 
@@ -58,6 +59,7 @@ def new_record(manifest: dict, condition: str, split: str, task: str, method: st
                    "params": dict(getattr(instance, "params", {}))},
         "hardware": hardware(),
         "torch": torch_info(instance),
+        "checkpoint": getattr(instance, "checkpoint_info", None),
         "rsobench_version": __version__,
         "git_commit": git_commit(),
         "created_utc": datetime.now(timezone.utc).isoformat(timespec="microseconds"),
@@ -112,7 +114,7 @@ def torch_info(instance) -> dict | None:
         return None
     import torch
 
-    return {"version": torch.__version__, "device": str(device), "cuda": torch.version.cuda}
+    return {"version": str(torch.__version__), "device": str(device), "cuda": torch.version.cuda}
 
 
 def git_commit() -> str | None:

@@ -22,6 +22,8 @@ from .recovery import ArnoldiTikhonov, GKTikhonov, HybridGMRES, NoRecovery
 
 ENTRY_POINT_GROUP = "rsobench.methods"
 BUILTIN = {cls.name: cls for cls in (NoRecovery, ArnoldiTikhonov, HybridGMRES, GKTikhonov, RandomRotation)}
+# learned methods import torch: loaded only when asked for
+BUILTIN.update({"unet": "rsobench.learn.recovery:UNetRecovery", "gk-unet": "rsobench.learn.recovery:GKUNetRecovery"})
 
 
 def baseline_params(name: str) -> dict:
@@ -43,7 +45,11 @@ def available_methods() -> list[str]:
 def method_class(name: str):
     """The class behind a method name (built-in, entry point, or ``module:Class``)."""
     if name in BUILTIN:
-        return BUILTIN[name]
+        found = BUILTIN[name]
+        if isinstance(found, str):
+            module_name, _, attr = found.partition(":")
+            return getattr(importlib.import_module(module_name), attr)
+        return found
     for ep in metadata.entry_points(group=ENTRY_POINT_GROUP):
         if ep.name == name:
             try:

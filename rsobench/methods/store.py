@@ -36,7 +36,7 @@ from ..errors import SpecError
 from ..files import canonical_sha256, sha256_file, write_json, write_npy, write_parquet
 from ..dataset.layout import SPLITS, condition_sensor, load_images, load_index, load_kernel, load_manifest
 from .base import restore_output
-from .registry import BUILTIN, baseline_params, get_method
+from .registry import BUILTIN, baseline_params, get_method, method_class
 
 NOISE_MODES = ("estimated", "oracle")
 KERNELS = ("epsf", "effective")
@@ -54,6 +54,7 @@ class Restored:
     entry: dict                 # the entry.json
     folder: Path
     computed: bool              # True when computed by this call, False when read back
+    method: object = None       # the method instance (its params, device, checkpoint)
 
     @property
     def sha256(self) -> str:
@@ -61,14 +62,21 @@ class Restored:
         return self.entry["images_sha256"]
 
 
+LABEL_IGNORED = ("checkpoint", "device", "batch_size")   # parameters that do not change what a method is
+
+
 def method_label(name: str, params: dict | None = None, noise: str = "estimated", kernel: str = "epsf") -> str:
-    """The file label of a method run: its name, a short hash of the parameters when they
-    change the baseline's defaults, and ``-oracle-noise`` / ``-effective-kernel`` when the
-    run used those oracles."""
+    """The file label of a method run: its name (and ``-<preset>`` for a learned method),
+    a short hash of the parameters when they change the baseline's defaults, and
+    ``-oracle-noise`` / ``-effective-kernel`` when the run used those oracles."""
     base = name.replace(":", "-")
     defaults = baseline_params(name) if name in BUILTIN else {}
-    if params and {**defaults, **params} != defaults:
-        base = f"{base}-{canonical_sha256(params)[:8]}"
+    merged = {**defaults, **{k: v for k, v in (params or {}).items() if k not in LABEL_IGNORED}}
+    if "preset" in merged:
+        base = f"{base}-{merged['preset']}"
+    changed = {k: v for k, v in merged.items() if k != "preset" and (k not in defaults or defaults[k] != v)}
+    if changed:
+        base = f"{base}-{canonical_sha256(changed)[:8]}"
     if noise == "oracle":
         base += "-oracle-noise"
     if kernel == "effective":
@@ -139,17 +147,22 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
     check_run_options(split, noise, kernel, batch_size)
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
-    instance = get_method(method, task="recovery", **(params or {}))
-    resolved = dict(getattr(instance, "params", params or {}))
+    params = dict(params or {})
+    resolve = getattr(method_class(method), "resolve_params", None)
+    if resolve is not None:
+        params = resolve(params, folder, manifest, condition)
+    instance = get_method(method, task="recovery", **params)
+    resolved = dict(getattr(instance, "params", params))
+    _warn_on_training_split(instance, manifest, condition, split)
     key = {
         "dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"], "condition": condition,
         "split": split, "method": method, "params": resolved, "noise": noise, "kernel": kernel,
         "checkpoint_sha256": getattr(instance, "checkpoint_sha256", None),
     }
     key_sha = canonical_sha256(key)
-    label = method_label(method, params, noise, kernel)
+    label = method_label(method, resolved, noise, kernel)
     entry_dir = Path(results) / manifest["dataset_id"] / condition / split / STORE_DIR / f"{label}-{key_sha[:12]}"
-    found = _read_entry(entry_dir, key_sha)
+    found = _read_entry(entry_dir, key_sha, instance)
     if found is not None:
         return found
 
@@ -202,10 +215,19 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
         "seconds_per_image": float(samples.seconds.mean()),
     }
     write_json(entry_dir / ENTRY_FILE, entry)
-    return Restored(images, samples, entry, entry_dir, computed=True)
+    return Restored(images, samples, entry, entry_dir, computed=True, method=instance)
 
 
-def _read_entry(entry_dir: Path, key_sha: str) -> Restored | None:
+def _warn_on_training_split(instance, manifest: dict, condition: str, split: str) -> None:
+    """A learned method scored on the very split it was trained on gets a warning."""
+    training = getattr(instance, "training", None)
+    if training and split == "train" and training["dataset"]["spec_sha256"] == manifest["spec_sha256"] \
+            and training["condition"] == condition:
+        warnings.warn(f"{manifest['dataset_id']} {condition}/train is the split this checkpoint was trained on: "
+                      "its scores there measure fit, not recovery", UserWarning, stacklevel=3)
+
+
+def _read_entry(entry_dir: Path, key_sha: str, instance) -> Restored | None:
     """A finished store entry whose key and file hashes match, else None (recompute)."""
     path = entry_dir / ENTRY_FILE
     if not path.is_file():
@@ -219,7 +241,8 @@ def _read_entry(entry_dir: Path, key_sha: str) -> Restored | None:
             or sha256_file(images_path) != entry["images_sha256"]
             or sha256_file(samples_path) != entry["samples_sha256"]):
         return None
-    return Restored(np.load(images_path), pd.read_parquet(samples_path), entry, entry_dir, computed=False)
+    return Restored(np.load(images_path), pd.read_parquet(samples_path), entry, entry_dir, computed=False,
+                    method=instance)
 
 
 def _failure(restored: np.ndarray, k: int, shape: tuple[int, ...]) -> str | None:

@@ -1,0 +1,58 @@
+"""Training checkpoints: what they hold, writing them atomically, reading them safely.
+
+A checkpoint (``torch.save`` of plain data and tensors, read back with
+``weights_only=True``) holds: ``format``, ``method``, ``model_config`` (the
+architecture), ``model_state``, ``optimizer_state`` (Adam inside Lookahead, with the
+slow weights), ``epoch`` (finished epochs), the early-stopping state, ``dataset``
+(id and spec sha256 of the training data), ``condition``, ``split_sizes``, ``input``
+(which recovery produced the training inputs, and the sha256 of those images), the
+training ``settings``, ``versions`` (rsobench, torch) and ``val_curve`` (one row per
+epoch: train loss, val loss, val PSNR, seconds).
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+from ..errors import SpecError
+from ..files import atomic_write
+
+FORMAT = "rsobench-checkpoint-1"
+
+
+def save_checkpoint(path: Path, checkpoint: dict) -> None:
+    """Write a checkpoint under a temporary name, then rename it into place."""
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save({"format": FORMAT, **checkpoint}, buffer)
+    atomic_write(path, lambda tmp: tmp.write_bytes(buffer.getvalue()))
+
+
+def load_checkpoint(path: str | Path, field: str = "--checkpoint", method: str | None = None) -> dict:
+    """Read a checkpoint written by ``rsobench train``.
+
+    Raises
+    ------
+    SpecError
+        Naming ``field`` and the path, for a missing, truncated or corrupted file, a file
+        that is not an rsobench checkpoint, or (with ``method``) a checkpoint of another
+        method.
+    """
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(field, str(path), "an existing checkpoint file written by rsobench train")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:       # torch raises RuntimeError, EOFError, pickle and zip errors
+        reason = str(exc).strip().splitlines()[0][:120] if str(exc).strip() else type(exc).__name__
+        raise SpecError(field, str(path), f"a whole checkpoint written by rsobench train (it is truncated or "
+                                          f"corrupted: {reason})") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise SpecError(field, str(path), f"a checkpoint written by rsobench train (format {FORMAT})")
+    if method is not None and data.get("method") != method:
+        raise SpecError(field, str(path), f"a checkpoint of {method} (this one is of {data.get('method')})")
+    return data

@@ -42,7 +42,7 @@ class UNetRecovery:
     def __init__(self, preset: str = "cpu", checkpoint: str | None = None, batch_size: int = 8, device: str = "auto"):
         import torch
 
-        from .train import resolve_device
+        from .train import changed_settings, resolve_device
         from .unet import UNet, UNetConfig
 
         if checkpoint is None:
@@ -66,7 +66,9 @@ class UNetRecovery:
                          "epoch": data["epoch"], "best_epoch": data["best_epoch"],
                          "best_val_loss": data["best_val_loss"], "settings": data["settings"]}
         self.checkpoint_info = {"path": str(checkpoint), "sha256": self.checkpoint_sha256, **self.training}
-        self.params = {"preset": preset, "checkpoint": str(checkpoint)}
+        # the settings the run changed from its preset: the label names them as the run folder does
+        changed = changed_settings(self.name, data["settings"])
+        self.params = {"preset": preset, **changed, "checkpoint": str(checkpoint)}
         self._torch = torch
 
     @classmethod

@@ -136,11 +136,17 @@ def train_settings(method: str, params: dict | None = None, epochs: int | None =
     return settings
 
 
+def changed_settings(method: str, settings: dict) -> dict:
+    """The settings of a run (a dict of :class:`TrainSettings` fields) that differ from its
+    preset's defaults with seed 0; ``epochs`` does not count (a run may be extended)."""
+    defaults = asdict(train_settings(method, {"preset": settings["preset"]}))
+    return {k: v for k, v in settings.items() if k not in ("epochs", "preset") and defaults[k] != v}
+
+
 def run_label(method: str, settings: TrainSettings) -> str:
-    """``<method>-<preset>``, with a hash of the settings that differ from the preset's."""
-    defaults = train_settings(method, {"preset": settings.preset}, seed=settings.seed)
-    changed = {k: v for k, v in settings.identity().items() if defaults.identity()[k] != v}
-    return method_label(method, {"preset": settings.preset, **changed})
+    """``<method>-<preset>``, with a hash of the settings that differ from the preset's
+    (a second seed is a second run)."""
+    return method_label(method, {"preset": settings.preset, **changed_settings(method, asdict(settings))})
 
 
 def resolve_device(device: str):

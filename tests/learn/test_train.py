@@ -149,4 +149,4 @@ def test_gk_unet_trains_on_stored_gk_restorations(tiny_dataset, tmp_path):
     assert {p.parts[-4] for p in stored} == {"train", "val"}          # computed once into the store, reused later
     record = evaluate("gk-unet", tiny_dataset, out=tmp_path / "results", params={"checkpoint": str(result.best)},
                       progress=False).record
-    assert record["method"]["label"].startswith("gk-unet-cpu") and record["failed"] == 0
+    assert record["method"]["label"] == result.folder.name and record["failed"] == 0     # gk-unet-cpu-<hash>

@@ -110,6 +110,10 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, batch_siz
     write_parquet(samples_path, table)
     _write_examples(path.with_name(f"{label}.examples.npz"), table, rows, restored.images, clean, folder)
     record = new_record(manifest, condition, split, "recovery", method, label, restored.method)
+    training = getattr(restored.method, "training", None)
+    if training:           # a learned method: scored on its own training data, or a transfer result
+        record["transfer"] = training["dataset"]["spec_sha256"] != manifest["spec_sha256"] or \
+            training["condition"] != condition
     record.update({
         "inputs": {"noise": noise, "kernel": kernel},
         "metrics": {name: summarize(table[name]) for name in RECOVERY_METRICS},

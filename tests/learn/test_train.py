@@ -121,7 +121,10 @@ def test_learned_method_in_evaluate_and_the_leaderboard(trained, tiny_dataset, t
     assert record["method"]["label"] == "unet-cpu" and record["failed"] == 0
     assert record["checkpoint"]["sha256"] == __import__("rsobench.files", fromlist=["x"]).sha256_file(trained.best)
     assert record["checkpoint"]["dataset"]["dataset_id"] == "iss-tiny-1.0.0"
-    assert record["torch"]["device"] == "cpu"
+    assert record["torch"]["device"] == "cpu" and record["transfer"] is False
+    other = evaluate("unet", tiny_dataset, condition="poor-seeing", out=results,
+                     params={"checkpoint": str(trained.best)}, progress=False).record
+    assert other["transfer"] is True        # trained on nominal, scored on poor-seeing
     with pytest.warns(UserWarning, match="the split this checkpoint was trained on"):
         evaluate("unet", tiny_dataset, split="train", out=results, params={"checkpoint": str(trained.best)},
                  progress=False)

@@ -271,8 +271,8 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Run a recovery method on a split's degraded images (scored against the "
                                     "clean images), or a pose method on a recovery method's output (scored "
                                     "against the rotation labels); write per-sample results and a record.")
-    ev.add_argument("method", help="recovery: none, arnoldi-tikhonov, hgmres, gk-tikhonov; pose: random; "
-                                   "a registered name, or module:Class (rsobench list methods)")
+    ev.add_argument("method", help="recovery: none, arnoldi-tikhonov, hgmres, gk-tikhonov, unet, gk-unet; "
+                                   "pose: random; a registered name, or module:Class (rsobench list methods)")
     ev.add_argument("--dataset", required=True, help="dataset folder")
     ev.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to score")
     ev.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")

@@ -1,3 +1,5 @@
-"""Learning: torch datasets over generated data (training loops and checkpoints come
-with the learned baselines).
+"""Learning: torch datasets over generated data (:mod:`.data`), the U-Net (:mod:`.unet`),
+Lookahead (:mod:`.lookahead`), training with resumable checkpoints (:mod:`.train`,
+:mod:`.checkpoint`), and the learned recovery methods ``unet`` and ``gk-unet``
+(:mod:`.recovery`). Everything here imports torch; nothing below this layer does.
 """

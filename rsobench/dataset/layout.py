@@ -109,7 +109,8 @@ def condition_sensor(manifest: dict, condition: str):
     from ..sim.degrade import SensorModel
 
     if condition not in manifest["conditions"]:
-        raise SpecError("condition", condition, f"one of this dataset's conditions: {', '.join(manifest['conditions'])}")
+        names = ", ".join(manifest["conditions"])
+        raise SpecError("condition", condition, f"one of this dataset's conditions: {names}")
     fields = dict(manifest["conditions"][condition]["sensor"])
     fields["noise_scale"] = tuple(fields["noise_scale"])
     return SensorModel(**fields)

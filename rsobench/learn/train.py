@@ -202,7 +202,8 @@ def training_batch(inputs, targets, centroids, index, settings: TrainSettings, g
             dy, dx = settings.perspective_scale * size_y / 2, settings.perspective_scale * size_x / 2
             start = [[0, 0], [size_x - 1, 0], [size_x - 1, size_y - 1], [0, size_y - 1]]
             sign = [(1, 1), (-1, 1), (-1, -1), (1, -1)]
-            end = [[int(round(px + sx * draws[1 + 2 * i].item() * dx)), int(round(py + sy * draws[2 + 2 * i].item() * dy))]
+            end = [[int(round(px + sx * draws[1 + 2 * i].item() * dx)),
+                    int(round(py + sy * draws[2 + 2 * i].item() * dy))]
                    for i, ((px, py), (sx, sy)) in enumerate(zip(start, sign))]
             pair = TF.perspective(pair, start, end, fill=[float(pair[0].median()), 0.0])
         xs.append(pair[0])

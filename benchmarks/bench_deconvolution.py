@@ -33,9 +33,8 @@ import warnings  # noqa: E402
 import numpy as np  # noqa: E402
 import scipy.fft  # noqa: E402
 
+from rsobench.sim.blur import BlurOperator, DirectBlurOperator  # noqa: E402
 from rsobench.methods.deconvolution import (  # noqa: E402
-    BlurOperator,
-    DirectBlurOperator,
     arnoldi_tikhonov,
     gk_tikhonov,
     hybrid_gmres,

@@ -81,7 +81,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from ..sim.blur import BlurOperator, DirectBlurOperator
+from ..sim.blur import BlurOperator
 from ..sim.kernel import check_kernel
 from ..errors import SpecError, check_number
 
@@ -327,7 +327,7 @@ def _projected_tikhonov(M: np.ndarray, beta: np.ndarray, target: np.ndarray):
     met : numpy.ndarray
         ``(N,)`` bool: whether ``residual <= target`` (to rounding).
     """
-    n, k = M.shape[0], M.shape[2]
+    k = M.shape[2]
     P, s, Qt = np.linalg.svd(M, full_matrices=True)
     g = beta[:, None] * P[:, 0, :]
     null = s <= (k + 1) * np.finfo(float).eps * s.max(axis=1, initial=0.0)[:, None]

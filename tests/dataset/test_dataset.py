@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
@@ -177,7 +176,6 @@ def test_verify_catches_changed_missing_and_unlisted_files(tiny_copy):
 
 
 def test_verify_catches_inconsistent_labels(tiny_copy):
-    import pyarrow.parquet as pq
     from rsobench.files import write_json, write_parquet
     from rsobench.files import sha256_file
 

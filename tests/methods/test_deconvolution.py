@@ -16,8 +16,6 @@ import numpy as np
 import pytest
 
 from rsobench.methods.deconvolution import (
-    BlurOperator,
-    DirectBlurOperator,
     arnoldi,
     arnoldi_tikhonov,
     check_images,
@@ -26,6 +24,7 @@ from rsobench.methods.deconvolution import (
     hybrid_gmres,
 )
 from rsobench.errors import SpecError
+from rsobench.sim.blur import BlurOperator, DirectBlurOperator
 from rsobench.sim.kernel import check_kernel
 
 METHODS = [gk_tikhonov, arnoldi_tikhonov, hybrid_gmres]

@@ -178,10 +178,7 @@ def _train(args) -> int:
 def _leaderboard(args) -> int:
     from .bench.leaderboard import build_leaderboard
 
-    text = build_leaderboard(args.results, args.out)
-    if not text:
-        raise SpecError("--results", args.results, "a folder holding records written by rsobench evaluate")
-    print(text)
+    print(build_leaderboard(args.results, args.out))      # SpecError (exit 2) when there is no record
     print(f"tables and plots in {args.out}")
     return 0
 

@@ -28,7 +28,6 @@ from .. import __version__
 from ..files import write_json
 
 RECORD_SCHEMA_VERSION = 2
-TASKS = ("recovery", "pose")
 
 
 def split_dir(results: str | Path, dataset_id: str, condition: str, split: str) -> Path:

@@ -61,8 +61,7 @@ class TrainSettings:
     seed: int
 
     def validate(self) -> None:
-        check_number("base_filters", self.base_filters, 1, 512, integer=True)
-        check_number("depth", self.depth, 1, 6, integer=True)
+        self.model_config()            # base_filters, depth and residual: checked by UNetConfig
         check_number("crop_px", self.crop_px, 0, 4096, integer=True)
         if self.crop_px and self.crop_px % 2 ** self.depth:
             raise SpecError("crop_px", self.crop_px, f"0 (full frames) or a multiple of 2**depth = {2 ** self.depth}")
@@ -77,9 +76,8 @@ class TrainSettings:
         check_number("perspective_scale", self.perspective_scale, 0.0, 0.9)
         check_number("patience", self.patience, 1, 100_000, integer=True)
         check_number("--seed", self.seed, 0, 2**63 - 1, integer=True)
-        for name in ("residual", "deterministic"):
-            if not isinstance(getattr(self, name), bool):
-                raise SpecError(name, getattr(self, name), "true or false")
+        if not isinstance(self.deterministic, bool):
+            raise SpecError("deterministic", self.deterministic, "true or false")
 
     def model_config(self):
         from .unet import UNetConfig

@@ -18,14 +18,21 @@ $(STAMP): pyproject.toml
 DEMO_DATASET := data/iss-small-1.0.0
 RECOVERY := none arnoldi-tikhonov hgmres gk-tikhonov
 LEARNED := unet gk-unet
-POSE := random
+POSE_RECOVERY := none gk-tikhonov gk-unet unet
+POSE_CONTROLS := random nearest-train
 
 demo: $(STAMP)
 	$(BIN)/rsobench generate --out data
 	for method in $(RECOVERY); do $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
 	for method in $(LEARNED); do $(BIN)/rsobench train $$method --dataset $(DEMO_DATASET) --out checkpoints --results results \
 		&& $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
-	for method in $(POSE); do $(BIN)/rsobench evaluate $$method --recovery none --dataset $(DEMO_DATASET) --out results || exit 1; done
+	for recovery in $(POSE_RECOVERY); do \
+		$(BIN)/rsobench train resnet18-svd --recovery $$recovery --dataset $(DEMO_DATASET) --out checkpoints --results results \
+		&& $(BIN)/rsobench evaluate resnet18-svd --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
+		for control in $(POSE_CONTROLS); do \
+			$(BIN)/rsobench evaluate $$control --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
+		done; \
+	done
 	$(BIN)/rsobench leaderboard --results results --out results/leaderboard
 
 test: $(STAMP)
@@ -38,6 +45,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_deconvolution.py
 	$(BIN)/python benchmarks/bench_import.py
 	$(BIN)/python benchmarks/bench_unet.py
+	$(BIN)/python benchmarks/bench_pose.py
 
 clean-venv:
 	rm -rf $(VENV)

@@ -131,6 +131,14 @@ def parse_params(items: list[str], option: str = "--param") -> dict:
     return params
 
 
+def recovery_params(args) -> dict:
+    """``--recovery-param`` pairs, with ``--recovery-checkpoint`` as ``checkpoint``."""
+    params = parse_params(args.recovery_param, "--recovery-param")
+    if args.recovery_checkpoint:
+        params["checkpoint"] = args.recovery_checkpoint
+    return params
+
+
 def _evaluate(args) -> int:
     from .bench.evaluate import evaluate
 
@@ -140,8 +148,7 @@ def _evaluate(args) -> int:
     result = evaluate(args.method, args.dataset, split=args.split, condition=args.condition,
                       params=params, out=args.out, batch_size=args.batch_size,
                       progress=not args.no_progress, recovery=args.recovery,
-                      recovery_params=parse_params(args.recovery_param, "--recovery-param"),
-                      noise=args.noise, kernel=args.kernel)
+                      recovery_params=recovery_params(args), noise=args.noise, kernel=args.kernel)
     r = result.record
     m = r["metrics"]
     where = f"on {r['dataset']['dataset_id']} ({r['condition']}, {r['split']}, {r['samples']} images"
@@ -167,10 +174,12 @@ def _train(args) -> int:
 
     result = train(args.method, args.dataset, condition=args.condition, params=parse_params(args.param),
                    epochs=args.epochs, batch_size=args.batch_size, out=args.out, device=args.device, seed=args.seed,
-                   progress=not args.no_progress, results=args.results)
+                   progress=not args.no_progress, results=args.results, recovery=args.recovery,
+                   recovery_params=recovery_params(args))
     how = "stopped early (patience)" if result.stopped_early else f"{result.epochs} epochs"
     resumed = f", resumed after epoch {result.resumed_from}" if result.resumed_from else ""
-    print(f"{args.method}: {how}{resumed}; best val loss {result.best_val_loss:.3e} at epoch {result.best_epoch}")
+    print(f"{args.method}: {how}{resumed}; best {result.selection} {result.best_val:.4g} at epoch "
+          f"{result.best_epoch}")
     print(f"checkpoints: {result.best} (best), {result.last} (last); log: {result.log}")
     return 0
 
@@ -269,7 +278,8 @@ def build_parser() -> argparse.ArgumentParser:
                                     "clean images), or a pose method on a recovery method's output (scored "
                                     "against the rotation labels); write per-sample results and a record.")
     ev.add_argument("method", help="recovery: none, arnoldi-tikhonov, hgmres, gk-tikhonov, unet, gk-unet; "
-                                   "pose: random; a registered name, or module:Class (rsobench list methods)")
+                                   "pose: resnet18-svd, resnet50-svd, nearest-train, random; a registered name, "
+                                   "or module:Class (rsobench list methods)")
     ev.add_argument("--dataset", required=True, help="dataset folder")
     ev.add_argument("--split", default="test", choices=["train", "val", "test"], help="split to score")
     ev.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")
@@ -282,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="pose methods: the recovery method whose output they see (none: the degraded images)")
     ev.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
                     help="parameter of the --recovery method (repeatable)")
+    ev.add_argument("--recovery-checkpoint", default=None,
+                    help="checkpoint of a learned --recovery method (unet, gk-unet)")
     ev.add_argument("--noise", default="estimated", choices=["estimated", "oracle"],
                     help="noise figure recovery methods get: estimated from the degraded frame and the sensor "
                          "model, or the true one (an oracle)")
@@ -292,21 +304,29 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(run=_evaluate)
 
-    tr = sub.add_parser("train", formatter_class=fmt, help="train a learned recovery method (unet, gk-unet)",
-                        description="Train unet (on degraded images) or gk-unet (on GK-Tikhonov restorations) on "
-                                    "a dataset's train split, selecting on val; the same command resumes a run "
-                                    "that was stopped.")
-    tr.add_argument("method", choices=["unet", "gk-unet"], help="the learned method")
+    tr = sub.add_parser("train", formatter_class=fmt,
+                        help="train a learned method (unet, gk-unet, resnet18-svd, resnet50-svd)",
+                        description="Train unet (on degraded images), gk-unet (on GK-Tikhonov restorations) or a "
+                                    "pose method (on the output of --recovery) on a dataset's train split, "
+                                    "selecting on val; the same command resumes a run that was stopped.")
+    tr.add_argument("method", choices=["unet", "gk-unet", "resnet18-svd", "resnet50-svd"], help="the learned method")
     tr.add_argument("--dataset", required=True, help="dataset folder")
     tr.add_argument("--condition", default=None, help="degradation condition (default: the dataset's first)")
     tr.add_argument("--epochs", type=int, default=None, help="epochs (default: the preset's)")
     tr.add_argument("--batch-size", type=int, default=None, help="images per step (default: the preset's)")
     tr.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
-                    help="preset=cpu|paper, or any setting of baselines/<method>.toml (repeatable)")
+                    help="preset=..., or any setting of baselines/<method>.toml (repeatable), e.g. rotation=6d")
     tr.add_argument("--out", default="checkpoints", help="checkpoint folder")
     tr.add_argument("--device", default="auto", help="auto, cpu or cuda")
     tr.add_argument("--seed", type=int, default=0, help="seed of the weights, batch order and augmentation")
-    tr.add_argument("--results", default="results", help="results folder whose restored-image store gk-unet reads")
+    tr.add_argument("--recovery", default="none",
+                    help="pose methods: the recovery method whose output they learn from (none: the degraded images)")
+    tr.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
+                    help="parameter of the --recovery method (repeatable)")
+    tr.add_argument("--recovery-checkpoint", default=None,
+                    help="checkpoint of a learned --recovery method (unet, gk-unet)")
+    tr.add_argument("--results", default="results",
+                    help="results folder whose restored-image store gives gk-unet and the pose methods their inputs")
     tr.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     tr.set_defaults(run=_train)
 

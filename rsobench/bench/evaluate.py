@@ -83,8 +83,7 @@ def evaluate(method: str, dataset: str | Path, split: str = "test", condition: s
         if recovery != "none" or recovery_params:
             raise SpecError("--recovery", recovery, "only with a pose method (this is a recovery method)")
         return _evaluate_recovery(method, dataset, split, condition, params, out, batch_size, progress, noise, kernel)
-    instance = get_method(method, task="pose", **(params or {}))
-    return _evaluate_pose(method, instance, dataset, split, condition, params, out, batch_size, progress,
+    return _evaluate_pose(method, dataset, split, condition, params or {}, out, batch_size, progress,
                           recovery, recovery_params or {}, noise, kernel)
 
 
@@ -132,18 +131,32 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, batch_siz
     return EvaluateResult(record, path, samples_path)
 
 
-def _evaluate_pose(method, instance, dataset, split, condition, params, out, batch_size, progress,
+def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, progress,
                    recovery, recovery_params, noise, kernel) -> EvaluateResult:
     wall = time.perf_counter()
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
+    method_class(method)              # an unknown name fails before any recovery runs
     restored = restored_images(folder, recovery, split, condition, recovery_params, out, noise, kernel,
                                batch_size, progress)
-    upstream_path = record_path(out, manifest["dataset_id"], condition, split, "recovery", restored.entry["label"])
+    variant = {"name": recovery, "label": restored.entry["label"]}
+    upstream_path = record_path(out, manifest["dataset_id"], condition, split, "recovery", variant["label"])
     upstream = load_record(upstream_path) if upstream_path.is_file() else None
     if upstream is None or upstream.get("restored", {}).get("images_sha256") != restored.sha256:
         upstream = _evaluate_recovery(recovery, folder, split, condition, recovery_params, out, batch_size,
                                       progress, noise, kernel).record
+    resolve = getattr(method_class(method), "resolve_params", None)
+    if resolve is not None:
+        params = resolve(dict(params), folder, manifest, condition, recovery=variant)
+    instance = get_method(method, task="pose", **params)
+    fitted = None
+    if callable(getattr(instance, "fit", None)):       # a method that needs the train split (nearest-train)
+        reference = restored_images(folder, recovery, "train", condition, recovery_params, out, noise, kernel,
+                                    batch_size, progress)
+        train_rows = split_rows(folder, condition, "train")[2]
+        ok = ~reference.samples.failed.to_numpy(bool)
+        instance.fit(reference.images[ok], train_rows[ROTATION_COLUMNS].to_numpy(np.float64).reshape(-1, 3, 3)[ok])
+        fitted = {"split": "train", "images": int(ok.sum()), "images_sha256": reference.sha256}
 
     usable = ~restored.samples.failed.to_numpy(bool)
     n = len(rows)
@@ -172,6 +185,7 @@ def _evaluate_pose(method, instance, dataset, split, condition, params, out, bat
         if (~failed).any():
             values[~failed] = fn(predicted[~failed], truth[~failed])
         table[name] = values
+    table[ROTATION_COLUMNS] = truth.reshape(n, 9)        # the labels, for the leaderboard's error analysis
     table[PRED_COLUMNS] = predicted.reshape(n, 9)
 
     label = method_label(method, instance.params if hasattr(instance, "params") else params)
@@ -179,11 +193,16 @@ def _evaluate_pose(method, instance, dataset, split, condition, params, out, bat
     samples_path = path.with_suffix(".parquet")
     write_parquet(samples_path, table)
     record = new_record(manifest, condition, split, "pose", method, label, instance)
+    training = getattr(instance, "training", None)
+    if training:           # trained on another dataset, condition or recovery variant: a transfer result
+        record["transfer"] = training["dataset"]["spec_sha256"] != manifest["spec_sha256"] or \
+            training["condition"] != condition or training["input"]["label"] != variant["label"]
     record.update({
         "recovery": {"label": restored.entry["label"], "name": recovery, "params": upstream["method"]["params"],
                      "record": upstream_path.relative_to(split_dir(out, manifest["dataset_id"], condition, split))
                      .as_posix(), "record_sha256": sha256_file(upstream_path), "images_sha256": restored.sha256},
         "inputs": {"noise": noise, "kernel": kernel},
+        "fit": fitted,
         "metrics": {"angular_error": pose_summary(table.angular_error),
                     "rotation_mse": summarize(table.rotation_mse),
                     "speed_score": summarize(table.speed_score)},

@@ -1,27 +1,194 @@
-"""The learned recovery methods as benchmark methods: ``unet`` and ``gk-unet``.
+"""The learned recovery methods: training ``unet`` and ``gk-unet``, and running them.
 
-Both load a checkpoint written by ``rsobench train`` (:mod:`rsobench.learn.train`) and
-restore images in batches without gradients, on the GPU when there is one. ``gk-unet``
-first restores with Golub-Kahan-Tikhonov(10), as its training inputs were, then applies
-the network. Without a ``checkpoint`` parameter the harness takes the best checkpoint
-of the default preset under ``checkpoints/<dataset_id>/<condition>/`` (see
-:meth:`UNetRecovery.resolve_params`).
+Training (:class:`RecoveryJob`, run by :func:`rsobench.learn.train.train`) follows the
+paper's recipe: MSE loss, Adam (lr 1e-3) inside Lookahead (k = 6), random perspective
+augmentation applied identically to input and target, selection and early stopping on
+the val MSE. ``unet`` learns from the degraded images, ``gk-unet`` from their
+Golub-Kahan-Tikhonov(10) restorations, taken from the restored-image store
+(:mod:`rsobench.methods.store`: computed once, reused by later runs). Targets are the
+clean images on the photometric scale.
+
+As benchmark methods, :class:`UNetRecovery` and :class:`GKUNetRecovery` load a
+checkpoint and restore images in batches without gradients, on the GPU when there is
+one; ``gk-unet`` first restores with GK-Tikhonov(10), as its training inputs were.
+Without a ``checkpoint`` parameter the harness takes the best checkpoint of the default
+preset under ``checkpoints/<dataset_id>/<condition>/<method>-<preset>/``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ..errors import SpecError
-from ..files import sha256_file
-from .checkpoint import load_checkpoint
+from ..dataset.layout import load_images
+from ..errors import SpecError, check_number
+from ..methods.store import restored_images, split_rows
+from .checkpoint import TrainedMethod
+from .train import TrainSettings, seeded_model
 
-CHECKPOINTS_DIR = "checkpoints"
+UPSTREAM = {"unet": None, "gk-unet": ("gk-tikhonov", {"iterations": 10})}   # method -> input recovery
 
 
-class UNetRecovery:
+@dataclass(frozen=True)
+class UNetSettings(TrainSettings):
+    """A U-Net run: the architecture, the loss and the augmentation, over the common settings."""
+
+    base_filters: int
+    depth: int
+    residual: bool
+    loss: str
+    perspective_p: float
+    perspective_scale: float
+
+    def validate(self) -> None:
+        super().validate()
+        self.model_config()            # base_filters, depth and residual: checked by UNetConfig
+        if self.crop_px and self.crop_px % 2 ** self.depth:
+            raise SpecError("crop_px", self.crop_px, f"0 (full frames) or a multiple of 2**depth = {2 ** self.depth}")
+        if self.loss != "mse":
+            raise SpecError("loss", self.loss, "'mse' (the paper's)")
+        check_number("perspective_p", self.perspective_p, 0.0, 1.0)
+        check_number("perspective_scale", self.perspective_scale, 0.0, 0.9)
+
+    def model_config(self):
+        from .unet import UNetConfig
+
+        return UNetConfig(base_filters=self.base_filters, depth=self.depth, residual=self.residual)
+
+
+def object_centroids(clean: np.ndarray) -> np.ndarray:
+    """(N, 2) intensity centroids (row, column) of clean images: where the object is."""
+    weights = np.clip(clean, 0, None).astype(np.float64)
+    total = weights.sum(axis=(1, 2))
+    h, w = clean.shape[1:]
+    rows = (weights.sum(axis=2) * np.arange(h)).sum(axis=1) / np.where(total > 0, total, 1)
+    cols = (weights.sum(axis=1) * np.arange(w)).sum(axis=1) / np.where(total > 0, total, 1)
+    rows[total <= 0], cols[total <= 0] = h / 2, w / 2
+    return np.stack([rows, cols], axis=1)
+
+
+def training_batch(inputs, targets, centroids, index, settings: UNetSettings, generator):
+    """One batch: crops near the object (``crop_px``), then the same random perspective
+    for input and target (the input's border filled with its median, the sky; the
+    target's with 0)."""
+    import torch
+    import torchvision.transforms.v2.functional as TF
+
+    x, y = inputs[index], targets[index]
+    n, h, w = x.shape
+    size_y, size_x = (min(settings.crop_px, h), min(settings.crop_px, w)) if settings.crop_px else (h, w)
+    jitter = torch.rand((n, 2), generator=generator) - 0.5
+    xs, ys = [], []
+    for k in range(n):
+        cy, cx = centroids[index[k]]
+        y0 = int(np.clip(round(cy - size_y / 2 + jitter[k, 0].item() * size_y / 2), 0, h - size_y))
+        x0 = int(np.clip(round(cx - size_x / 2 + jitter[k, 1].item() * size_x / 2), 0, w - size_x))
+        pair = torch.stack([x[k, y0:y0 + size_y, x0:x0 + size_x], y[k, y0:y0 + size_y, x0:x0 + size_x]])
+        draws = torch.rand(9, generator=generator)
+        if draws[0].item() < settings.perspective_p:
+            dy, dx = settings.perspective_scale * size_y / 2, settings.perspective_scale * size_x / 2
+            start = [[0, 0], [size_x - 1, 0], [size_x - 1, size_y - 1], [0, size_y - 1]]
+            sign = [(1, 1), (-1, 1), (-1, -1), (1, -1)]
+            end = [[int(round(px + sx * draws[1 + 2 * i].item() * dx)),
+                    int(round(py + sy * draws[2 + 2 * i].item() * dy))]
+                   for i, ((px, py), (sx, sy)) in enumerate(zip(start, sign))]
+            pair = TF.perspective(pair, start, end, fill=[float(pair[0].median()), 0.0])
+        xs.append(pair[0])
+        ys.append(pair[1])
+    return torch.stack(xs)[:, None], torch.stack(ys)[:, None]
+
+
+def evaluate_loss(model, inputs: np.ndarray, targets: np.ndarray, device, batch_size: int) -> tuple[float, float]:
+    """Mean MSE and mean PSNR (data_range 1) over full frames, without gradients."""
+    import torch
+
+    model.eval()
+    errors = []
+    with torch.no_grad():
+        for start in range(0, len(inputs), batch_size):
+            x = torch.from_numpy(inputs[start:start + batch_size])[:, None].to(device)
+            y = torch.from_numpy(targets[start:start + batch_size])[:, None].to(device)
+            errors.append(((model(x) - y) ** 2).mean(dim=(1, 2, 3)).cpu().numpy())
+    errors = np.concatenate(errors).astype(np.float64)
+    return float(errors.mean()), float(np.mean(10 * np.log10(1.0 / np.maximum(errors, 1e-30))))
+
+
+def training_inputs(method: str, folder: Path, rows, split: str, condition: str, results: Path, progress: bool):
+    """The training inputs of a split: degraded images (unet) or their GK restorations
+    from the store (gk-unet), and a description for the checkpoint."""
+    upstream = UPSTREAM[method]
+    if upstream is None:
+        return load_images(folder, rows.degraded_path), {"recovery": "none", "label": "none", "params": {}}
+    name, params = upstream
+    restored = restored_images(folder, name, split, condition, params, results, progress=progress)
+    if restored.entry["failed"]:
+        raise SpecError(f"{name} on {split}", f"{restored.entry['failed']} failed images",
+                        "a recovery that restores every training image")
+    return restored.images, {"recovery": name, "label": restored.entry["label"],
+                             "params": restored.entry["key"]["params"], "images_sha256": restored.sha256}
+
+
+class RecoveryJob:
+    """What :func:`~rsobench.learn.train.fit` needs to train ``unet`` or ``gk-unet``."""
+
+    settings_class = UNetSettings
+    selection = "val_loss"
+    log_columns = ("val_loss", "val_psnr")
+
+    def __init__(self, method: str, settings: UNetSettings, folder: Path, condition: str | None, results: Path,
+                 device, progress: bool, recovery: str, recovery_params: dict):
+        import torch
+
+        from .unet import UNet
+
+        if recovery != "none" or recovery_params:
+            raise SpecError("--recovery", recovery, f"none: {method} learns from "
+                                                    + ("GK-Tikhonov(10) restorations" if UPSTREAM[method]
+                                                       else "the degraded images"))
+        self.method, self.settings, self.device = method, settings, device
+        self.manifest, condition, train_rows = split_rows(folder, condition, "train")
+        _, _, val_rows = split_rows(folder, condition, "val")
+        self.condition = condition
+        train_x, input_info = training_inputs(method, folder, train_rows, "train", condition, results, progress)
+        self.val_x, _ = training_inputs(method, folder, val_rows, "val", condition, results, progress)
+        train_y = load_images(folder, train_rows.clean_path)
+        self.val_y = load_images(folder, val_rows.clean_path)
+        self.centroids = object_centroids(train_y)
+        self.x_train, self.y_train = torch.from_numpy(train_x), torch.from_numpy(train_y)
+        self.train_size = len(train_rows)
+        self.provenance = {"method": method, "dataset": {"dataset_id": self.manifest["dataset_id"],
+                                                         "spec_sha256": self.manifest["spec_sha256"]},
+                           "condition": condition, "split_sizes": {"train": len(train_rows), "val": len(val_rows)},
+                           "input": input_info}
+        self.model = seeded_model(lambda: UNet(settings.model_config()), settings.seed)
+        self.trainable = self.model
+        self.model_config = settings.model_config().to_dict()
+
+    def run_dir(self, out: Path, label: str) -> Path:
+        return out / self.manifest["dataset_id"] / self.condition / label
+
+    def batches(self, generator):
+        import torch
+
+        order = torch.randperm(self.train_size, generator=generator)
+        for start in range(0, self.train_size, self.settings.batch_size):
+            index = order[start:start + self.settings.batch_size].numpy()
+            x, y = training_batch(self.x_train, self.y_train, self.centroids, index, self.settings, generator)
+            yield x.to(self.device), y.to(self.device)
+
+    def loss(self, x, y):
+        import torch
+
+        return torch.nn.functional.mse_loss(self.model(x), y)
+
+    def validate(self) -> dict:
+        val_loss, val_psnr = evaluate_loss(self.model, self.val_x, self.val_y, self.device, self.settings.batch_size)
+        return {"val_loss": val_loss, "val_psnr": val_psnr}
+
+
+class UNetRecovery(TrainedMethod):
     """U-Net trained on degraded / clean pairs (the paper's best recovery method).
 
     Parameters
@@ -40,58 +207,24 @@ class UNetRecovery:
     description = "U-Net trained on degraded/clean pairs"
 
     def __init__(self, preset: str = "cpu", checkpoint: str | None = None, batch_size: int = 8, device: str = "auto"):
-        import torch
+        super().__init__(preset, checkpoint, batch_size, device)
 
-        from .train import changed_settings, resolve_device
+    def build_model(self, data: dict):
         from .unet import UNet, UNetConfig
 
-        if checkpoint is None:
-            raise SpecError("--checkpoint", None, f"a checkpoint file; train one with `rsobench train {self.name} "
-                                                  "--dataset PATH`")
-        data = load_checkpoint(checkpoint, "--checkpoint", self.name)
-        if data["settings"]["preset"] != preset:
-            raise SpecError("--checkpoint", str(checkpoint), f"a checkpoint of preset {preset!r} (this one is of "
-                                                             f"{data['settings']['preset']!r}); pass preset=...")
-        try:
-            model = UNet(UNetConfig(**data["model_config"]))
-            model.load_state_dict(data["model_state"])
-        except (TypeError, RuntimeError) as exc:
-            raise SpecError("--checkpoint", str(checkpoint), f"weights of the architecture it names "
-                                                             f"({str(exc).splitlines()[0][:120]})") from None
-        self.device = resolve_device(device)
-        self.model = model.to(self.device).eval()
-        self.batch_size = int(batch_size)
-        self.checkpoint_sha256 = sha256_file(checkpoint)
-        self.training = {"dataset": data["dataset"], "condition": data["condition"], "input": data["input"],
-                         "epoch": data["epoch"], "best_epoch": data["best_epoch"],
-                         "best_val_loss": data["best_val_loss"], "settings": data["settings"]}
-        self.checkpoint_info = {"path": str(checkpoint), "sha256": self.checkpoint_sha256, **self.training}
-        # the settings the run changed from its preset: the label names them as the run folder does
-        changed = changed_settings(self.name, data["settings"])
-        self.params = {"preset": preset, **changed, "checkpoint": str(checkpoint)}
-        self._torch = torch
+        return UNet(UNetConfig(**data["model_config"]))
 
     @classmethod
-    def resolve_params(cls, params: dict, dataset: Path, manifest: dict, condition: str) -> dict:
-        """``params`` with the default checkpoint filled in: the best checkpoint of the
-        preset for this dataset and condition under ``checkpoints/``."""
-        if params.get("checkpoint"):
-            return params
-        from ..methods.registry import baseline_params
-
-        preset = params.get("preset", baseline_params(cls.name).get("preset", "cpu"))
-        path = Path(CHECKPOINTS_DIR) / manifest["dataset_id"] / condition / f"{cls.name}-{preset}" / "best.pt"
-        if not path.is_file():
-            raise SpecError("--checkpoint", None, f"a checkpoint: none at {path}; train one with `rsobench train "
-                                                  f"{cls.name} --dataset {dataset} --condition {condition}`")
-        return {**params, "checkpoint": str(path)}
+    def run_folder(cls, manifest: dict, condition: str, preset: str, recovery: dict | None) -> Path:
+        return Path(manifest["dataset_id"]) / condition / f"{cls.name}-{preset}"
 
     def network_inputs(self, images, psf, noise_sigma) -> np.ndarray:
         """What the network sees: the degraded images themselves."""
         return np.asarray(images, dtype=np.float32)
 
     def restore(self, images, psf, noise_sigma):
-        torch = self._torch
+        import torch
+
         x = self.network_inputs(images, psf, noise_sigma)
         out = np.empty(x.shape, dtype=np.float64)
         with torch.no_grad():

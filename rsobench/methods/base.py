@@ -26,7 +26,15 @@ A **pose** method maps images to rotation matrices::
 
 ``rotations`` are the label of record ``R`` (``p_cam = R p_obj + t``; OpenCV camera
 frame). ``predict`` is called once per split with all its images, so a method may batch
-as it likes and a seeded method gives the same answer however the harness is run.
+as it likes and a seeded method gives the same answer however the harness is run. A pose
+method may also have ``fit(images, rotations)``: the harness then calls it first, with
+the train split's images of the same recovery variant and their labels ``R`` (the
+``nearest-train`` control); trained networks load a checkpoint instead.
+
+A method whose class has ``resolve_params(params, dataset, manifest, condition,
+recovery=None)`` gets its parameters filled in by the harness before it is made (the
+learned methods find their default checkpoint this way; ``recovery`` names the recovery
+variant a pose method sees: ``{"name", "label"}``).
 
 A class without ``task`` is taken as recovery if it has ``restore`` and as pose if it
 has ``predict``.

@@ -17,13 +17,15 @@ from importlib import metadata
 
 from ..errors import SpecError
 from .base import method_task
-from .pose import RandomRotation
+from .pose import NearestTrain, RandomRotation
 from .recovery import ArnoldiTikhonov, GKTikhonov, HybridGMRES, NoRecovery
 
 ENTRY_POINT_GROUP = "rsobench.methods"
-BUILTIN = {cls.name: cls for cls in (NoRecovery, ArnoldiTikhonov, HybridGMRES, GKTikhonov, RandomRotation)}
+BUILTIN = {cls.name: cls for cls in (NoRecovery, ArnoldiTikhonov, HybridGMRES, GKTikhonov, RandomRotation,
+                                          NearestTrain)}
 # learned methods import torch: loaded only when asked for
-BUILTIN.update({"unet": "rsobench.learn.recovery:UNetRecovery", "gk-unet": "rsobench.learn.recovery:GKUNetRecovery"})
+BUILTIN.update({"unet": "rsobench.learn.recovery:UNetRecovery", "gk-unet": "rsobench.learn.recovery:GKUNetRecovery",
+                "resnet18-svd": "rsobench.learn.pose:ResNetPose", "resnet50-svd": "rsobench.learn.pose:ResNet50Pose"})
 
 
 def baseline_params(name: str) -> dict:

@@ -20,8 +20,8 @@ from rsobench.bench.leaderboard import build_leaderboard
 from rsobench.dataset.layout import load_images, load_kernel
 from rsobench.errors import SpecError
 from rsobench.learn.checkpoint import load_checkpoint, save_checkpoint
-from rsobench.learn.recovery import UNetRecovery
-from rsobench.learn.train import evaluate_loss, train
+from rsobench.learn.recovery import UNetRecovery, evaluate_loss
+from rsobench.learn.train import train
 from rsobench.methods.store import split_rows
 
 from conftest import REPO
@@ -42,7 +42,7 @@ def test_training_lowers_the_val_loss_and_logs_every_epoch(trained, tiny_dataset
     _, _, val = split_rows(tiny_dataset, "nominal", "val")
     degraded, clean = load_images(tiny_dataset, val.degraded_path), load_images(tiny_dataset, val.clean_path)
     untrained = float(((degraded.astype(np.float64) - clean) ** 2).mean())   # the residual net starts as identity
-    assert trained.best_val_loss < untrained
+    assert trained.best_val < untrained
     checkpoint = load_checkpoint(trained.best, method="unet")
     assert checkpoint["dataset"]["dataset_id"] == "iss-tiny-1.0.0" and checkpoint["condition"] == "nominal"
     assert checkpoint["split_sizes"] == {"train": 16, "val": 8}
@@ -55,7 +55,7 @@ def test_checkpoint_round_trip_gives_identical_outputs(trained, tiny_dataset, tm
     degraded, clean = load_images(tiny_dataset, val.degraded_path), load_images(tiny_dataset, val.clean_path)
     method = UNetRecovery(checkpoint=str(trained.best), device="cpu")
     loss, _ = evaluate_loss(method.model, degraded, clean, "cpu", 8)
-    assert loss == pytest.approx(load_checkpoint(trained.best)["best_val_loss"], rel=1e-6)
+    assert loss == pytest.approx(load_checkpoint(trained.best)["best_val"], rel=1e-6)
     copy = tmp_path / "copy.pt"
     save_checkpoint(copy, {k: v for k, v in load_checkpoint(trained.best).items() if k != "format"})
     psf = load_kernel(tiny_dataset, "nominal")

@@ -31,7 +31,7 @@ def test_preset_parameter_counts():
     assert counts == {"cpu": 1_942_289, "paper": 31_036_481}      # ~1.9M and the paper's ~31M
     with pytest.raises(SpecError, match="preset = 'huge': one of cpu, paper"):
         train_settings("unet", {"preset": "huge"})
-    with pytest.raises(SpecError, match="--param dropout = 0.1: one of preset, base_filters"):
+    with pytest.raises(SpecError, match="--param dropout = 0.1: one of preset, crop_px, .*base_filters"):
         train_settings("unet", {"dropout": 0.1})
     with pytest.raises(SpecError, match="crop_px = 50: 0 \\(full frames\\) or a multiple of 2\\*\\*depth = 16"):
         train_settings("unet", {"crop_px": 50})

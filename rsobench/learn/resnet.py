@@ -1,0 +1,172 @@
+"""The pose network: a torchvision ResNet as feature extractor and the paper's head.
+
+:class:`PoseNet` is a torchvision ResNet (He et al. 2016) without its classifier, then
+fully connected layers ``features -> 384 -> 96 -> size`` with ReLU between them (the
+paper's head, 2048 features for ResNet50, 512 for ResNet18; ``head = []`` gives one
+linear layer), whose ``size`` outputs a rotation representation maps to a rotation
+(:mod:`rsobench.learn.rotations`; ``svd``: Levinson et al. 2020).
+
+What the network sees (:func:`network_input`) is fixed: a ``crop_px`` square centred on
+the object (:func:`rsobench.methods.pose.object_centres`, estimated from the image
+itself; 0 = the whole frame), its square root, replicated to 3 channels and normalised
+with the ImageNet mean and std. The square root, because the photometric scale is dim
+(the object's peak is 0.1-0.8 of full scale, the sky ~3e-3, the solar panels' faint
+parts ~1e-2): it brings them to 0.1-0.9, where ImageNet features were learnt, and it is
+the variance-stabilising transform of photon noise.
+
+Initial weights (:func:`backbone_weights`): ``none`` (random initialisation), or
+``imagenet`` through torchvision's weights API and cache (``$TORCH_HOME/hub/checkpoints``),
+or a local ``weights_file`` named as torchvision names them (``<arch>-<sha256 prefix>.pth``)
+whose sha256 must begin with that prefix.
+
+References
+----------
+He, K., Zhang, X., Ren, S. & Sun, J. (2016), Deep residual learning for image
+recognition, CVPR.
+Levinson, J. et al. (2020), An analysis of SVD for deep rotation estimation, NeurIPS.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..errors import SpecError
+from ..files import sha256_file
+from ..methods.pose import centred_crops, object_centres
+from .rotations import check_representation, to_rotation
+
+BACKBONES = {"resnet18": ("ResNet18_Weights", "IMAGENET1K_V1"), "resnet50": ("ResNet50_Weights", "IMAGENET1K_V2")}
+HEAD = (384, 96)
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+STRETCH = "sqrt"
+DOWNLOAD_TIMEOUT_S = 30
+
+
+def check_backbone(name: str) -> None:
+    if name not in BACKBONES:
+        raise SpecError("backbone", name, f"one of {', '.join(BACKBONES)}")
+
+
+class PoseNet(nn.Module):
+    """ResNet features, then the head ``features -> *head -> size`` (ReLU between).
+
+    Parameters
+    ----------
+    backbone : {"resnet18", "resnet50"}
+    rotation : {"svd", "6d", "quat", "euler"}
+        The head's rotation representation.
+    head : sequence of int
+        Widths of the head's hidden layers: the paper's (384, 96), or () for one linear
+        layer from the features.
+    """
+
+    def __init__(self, backbone: str = "resnet18", rotation: str = "svd", head=HEAD):
+        import torchvision
+
+        super().__init__()
+        check_backbone(backbone)
+        size = check_representation(rotation)
+        self.rotation = rotation
+        self.backbone = getattr(torchvision.models, backbone)(weights=None)
+        width = self.backbone.fc.in_features
+        self.backbone.fc = nn.Identity()
+        layers: list[nn.Module] = []
+        for hidden in head:
+            layers += [nn.Linear(width, hidden), nn.ReLU()]
+            width = hidden
+        self.head = nn.Sequential(*layers, nn.Linear(width, size))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(N, 3, H, W) network inputs -> (N, size) head outputs."""
+        return self.head(self.backbone(x))
+
+    def rotations(self, outputs: torch.Tensor) -> torch.Tensor:
+        """(N, size) head outputs -> (N, 3, 3) rotations, body to camera."""
+        return to_rotation(outputs, self.rotation)
+
+
+def network_input(images: np.ndarray, crop_px: int, centres: np.ndarray | None = None,
+                  offsets: np.ndarray | None = None) -> torch.Tensor:
+    """(N, H, W) images on the photometric scale -> (N, 3, S, S) network inputs.
+
+    ``centres`` (N, 2) default to :func:`object_centres` of the images; ``offsets`` (N, 2)
+    shift them (training jitter). See the module docstring for the stretch.
+    """
+    images = np.asarray(images, dtype=np.float32)
+    if crop_px:
+        centres = object_centres(images) if centres is None else centres
+        images = centred_crops(images, crop_px, centres if offsets is None else centres + offsets)
+    x = torch.from_numpy(np.sqrt(np.clip(images, 0.0, 1.0)))[:, None].expand(-1, 3, -1, -1)
+    mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
+    return ((x - mean) / std).contiguous()
+
+
+def _official(backbone: str):
+    import torchvision
+
+    enum_name, member = BACKBONES[backbone]
+    return getattr(getattr(torchvision.models, enum_name), member)
+
+
+def backbone_weights(backbone: str, weights: str, weights_file: str = "") -> tuple[dict | None, dict]:
+    """The initial backbone state dict (None for random initialisation) and where it came from.
+
+    Raises
+    ------
+    SpecError
+        For ImageNet weights that are neither in torch's cache nor downloadable (saying
+        how to provide them), and a ``weights_file`` that is missing, misnamed, not of
+        this backbone or whose sha256 does not begin with the prefix in its name.
+    """
+    check_backbone(backbone)
+    if weights == "none":
+        if weights_file:
+            raise SpecError("weights_file", weights_file, "empty with weights = 'none' (or set weights = 'imagenet')")
+        return None, {"weights": "none"}
+    if weights != "imagenet":
+        raise SpecError("weights", weights, "'none' (random initialisation) or 'imagenet'")
+    official = _official(backbone)
+    expected_name = Path(official.url).name
+    if weights_file:
+        path = Path(weights_file)
+        match = re.fullmatch(r".+-([0-9a-f]{8,64})\.pth", path.name)
+        if not path.is_file() or match is None:
+            raise SpecError("weights_file", weights_file, f"an existing file named <arch>-<sha256 prefix>.pth, as "
+                                                          f"torchvision names them ({expected_name})")
+        digest = sha256_file(path)
+        if not digest.startswith(match.group(1)):
+            raise SpecError("weights_file", weights_file, f"a file whose sha256 begins with {match.group(1)} (its "
+                                                          f"name's prefix); this one's is {digest[:12]}: damaged?")
+        state = torch.load(path, map_location="cpu", weights_only=True)
+        info = {"weights": "imagenet", "file": path.name, "sha256": digest,
+                "official": path.name == expected_name}
+    else:
+        cache = Path(torch.hub.get_dir()) / "checkpoints"
+        previous = socket.getdefaulttimeout()
+        socket.setdefaulttimeout(DOWNLOAD_TIMEOUT_S)
+        try:
+            state = official.get_state_dict(progress=False, check_hash=True)
+        except (OSError, RuntimeError) as exc:        # URLError is an OSError; a bad hash a RuntimeError
+            raise SpecError("weights", "imagenet", f"ImageNet weights of {backbone}: {expected_name} is not in "
+                                                   f"torch's cache ({cache}) and could not be downloaded "
+                                                   f"({str(exc).splitlines()[0][:80]}); copy the file there, or "
+                                                   f"pass --param weights_file=PATH, or train from random "
+                                                   f"initialisation with --param weights=none") from None
+        finally:
+            socket.setdefaulttimeout(previous)
+        info = {"weights": "imagenet", "file": expected_name, "sha256": sha256_file(cache / expected_name),
+                "official": True, "torchvision": f"{BACKBONES[backbone][0]}.{BACKBONES[backbone][1]}"}
+    state = {k: v for k, v in state.items() if not k.startswith("fc.")}
+    missing = [k for k in PoseNet(backbone).backbone.state_dict() if k not in state]
+    if missing:
+        raise SpecError("weights_file", weights_file or expected_name,
+                        f"weights of a torchvision {backbone} (missing {len(missing)} tensors, e.g. {missing[0]})")
+    return state, info

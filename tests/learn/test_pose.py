@@ -1,0 +1,192 @@
+"""The pose half: ResNet + rotation head training, checkpoints, resume, ImageNet weights
+(local file, frozen features, the missing-weights error), the nearest-train control and
+pose records on recovery variants, on the real tiny dataset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from rsobench.bench.evaluate import evaluate
+from rsobench.bench.metrics import angular_error
+from rsobench.dataset.layout import ROTATION_COLUMNS, load_images
+from rsobench.errors import SpecError
+from rsobench.files import sha256_file
+from rsobench.learn.checkpoint import load_checkpoint
+from rsobench.learn.pose import ResNetPose
+from rsobench.learn.resnet import PoseNet, backbone_weights, network_input
+from rsobench.learn.train import train
+from rsobench.methods.pose import NearestTrain, centred_crops, object_centres
+from rsobench.methods.store import split_rows
+
+CHANCE = np.pi / 2 + 2 / np.pi
+SMALL = {"crop_px": 64, "jitter_px": 2, "deterministic": True, "patience": 100}
+
+
+@pytest.fixture(scope="module")
+def pose_run(tiny_dataset, tmp_path_factory):
+    """resnet18-svd trained for 25 epochs on the tiny dataset's degraded images."""
+    out = tmp_path_factory.mktemp("pose")
+    result = train("resnet18-svd", tiny_dataset, epochs=25, batch_size=8, params=SMALL, out=out / "checkpoints",
+                   results=out / "results", progress=False)
+    return result, out
+
+
+def _rotations(rows) -> np.ndarray:
+    return rows[ROTATION_COLUMNS].to_numpy(np.float64).reshape(-1, 3, 3)
+
+
+def test_training_learns_the_rotations_it_is_shown(pose_run, tiny_dataset):
+    """The tiny dataset's val rotations are never in its 16 training images (a grouped
+    split), so only the fit of the training images can show learning at this size."""
+    result, out = pose_run
+    log = pd.read_csv(result.log)
+    assert list(log.columns) == ["epoch", "train_loss", "val_angular_error", "val_median_error", "val_acc_30deg",
+                                 "seconds"]
+    assert result.selection == "val_angular_error" and result.best_val == pytest.approx(log.val_angular_error.min(), rel=1e-5)
+    assert log.train_loss.iloc[-5:].mean() < 0.5 * log.train_loss.iloc[:5].mean()
+    fit = evaluate("resnet18-svd", tiny_dataset, split="train", out=out / "fit", params={"checkpoint": str(result.last)},
+                   progress=False).record
+    assert fit["metrics"]["angular_error"]["mean"] < 0.5 * CHANCE
+    assert result.folder.relative_to(out / "checkpoints").parts[:4] == ("iss-tiny-1.0.0", "nominal", "pose", "none")
+    checkpoint = load_checkpoint(result.best, method="resnet18-svd")
+    assert checkpoint["input"]["label"] == "none" and checkpoint["backbone_weights"] == {"weights": "none"}
+    assert checkpoint["settings"]["rotation"] == "svd" and checkpoint["settings"]["crop_px"] == 64
+
+
+def test_checkpoint_round_trip_predicts_what_validation_scored(pose_run, tiny_dataset):
+    result, out = pose_run
+    method = ResNetPose(checkpoint=str(result.best), device="cpu")
+    _, _, val = split_rows(tiny_dataset, "nominal", "val")
+    rotations = method.predict(load_images(tiny_dataset, val.degraded_path))
+    errors = angular_error(rotations, _rotations(val))            # the harness's metric, not roma's
+    assert errors.mean() == pytest.approx(load_checkpoint(result.best)["best_val"], abs=1e-5)
+    np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-6)
+
+
+def test_an_extended_run_resumes_to_the_same_weights(tiny_dataset, tmp_path):
+    settings = dict(epochs=3, batch_size=8, params=SMALL, results=tmp_path / "r", progress=False)
+    whole = train("resnet18-svd", tiny_dataset, out=tmp_path / "whole", **settings)
+    first = train("resnet18-svd", tiny_dataset, out=tmp_path / "parts", **{**settings, "epochs": 1})
+    resumed = train("resnet18-svd", tiny_dataset, out=tmp_path / "parts", **settings)
+    assert first.epochs == 1 and resumed.resumed_from == 1 and resumed.epochs == 3
+    ours, theirs = load_checkpoint(resumed.last)["model_state"], load_checkpoint(whole.last)["model_state"]
+    assert all(torch.equal(ours[k], theirs[k]) for k in theirs)
+    target = resumed.folder.parent.parent / "gk-tikhonov" / resumed.folder.name      # another variant's run
+    target.mkdir(parents=True)
+    (target / "last.pt").write_bytes(resumed.last.read_bytes())
+    with pytest.raises(SpecError, match="this last.pt is of other data or settings"):
+        train("resnet18-svd", tiny_dataset, out=tmp_path / "parts", recovery="gk-tikhonov", **settings)
+
+
+def test_missing_imagenet_weights_say_both_ways_to_provide_them(tmp_path, monkeypatch):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty-cache"))
+    with pytest.raises(SpecError) as error:
+        backbone_weights("resnet50", "imagenet")
+    message = str(error.value)
+    assert "weights = 'imagenet'" in message and "resnet50-11ad3fa6.pth is not in torch's cache" in message
+    assert "weights_file=PATH" in message and "weights=none" in message
+
+
+def _local_weights(tmp_path) -> str:
+    """A resnet18 state dict saved as torchvision names its files: <arch>-<sha256 prefix>.pth."""
+    import torchvision
+
+    path = tmp_path / "weights.pth"
+    with torch.random.fork_rng():
+        torch.manual_seed(3)
+        torch.save(torchvision.models.resnet18(weights=None).state_dict(), path)
+    named = tmp_path / f"resnet18-{sha256_file(path)[:8]}.pth"
+    path.rename(named)
+    return str(named)
+
+
+def test_local_weights_file_is_checked_by_its_sha256_prefix(tmp_path):
+    good = _local_weights(tmp_path)
+    state, info = backbone_weights("resnet18", "imagenet", good)
+    assert info["sha256"] == sha256_file(good) and info["official"] is False and "fc.weight" not in state
+    bad = tmp_path / "resnet18-00000000.pth"
+    bad.write_bytes(open(good, "rb").read())
+    with pytest.raises(SpecError, match="sha256 begins with 00000000"):
+        backbone_weights("resnet18", "imagenet", str(bad))
+    with pytest.raises(SpecError, match="missing .* tensors"):
+        backbone_weights("resnet50", "imagenet", good)
+    with pytest.raises(SpecError, match="weights_file = .*: empty with weights = 'none'"):
+        backbone_weights("resnet18", "none", good)
+
+
+def test_frozen_pretrained_backbone_trains_the_head_on_cached_features(tiny_dataset, tmp_path):
+    params = {"weights": "imagenet", "weights_file": _local_weights(tmp_path), "finetune": False, "crop_px": 64,
+              "jitter_px": 0, "lr": 1e-3}
+    run = train("resnet18-svd", tiny_dataset, epochs=2, batch_size=8, params=params, out=tmp_path / "ck",
+                results=tmp_path / "r", progress=False)
+    cached = sorted((tmp_path / "r").rglob("features-*.npy"))
+    assert len(cached) == 2 and {np.load(p).shape for p in cached} == {(16, 512), (8, 512)}
+    start = load_checkpoint(run.best)["model_state"]
+    state, _ = backbone_weights("resnet18", "imagenet", params["weights_file"])
+    assert all(torch.equal(start[f"backbone.{k}"], v) for k, v in state.items())      # frozen: never changed
+    stamps = [p.stat().st_mtime_ns for p in cached]
+    train("resnet18-svd", tiny_dataset, epochs=1, batch_size=8, params=params, out=tmp_path / "ck2",
+          results=tmp_path / "r", progress=False)
+    assert [p.stat().st_mtime_ns for p in cached] == stamps                            # reused, not recomputed
+
+
+def test_network_input_is_an_object_centred_sqrt_stretch(tiny_dataset):
+    _, _, rows = split_rows(tiny_dataset, "nominal", "test")
+    clean, degraded = load_images(tiny_dataset, rows.clean_path), load_images(tiny_dataset, rows.degraded_path)
+    weights = np.clip(clean, 0, None)
+    truth = np.stack([(weights.sum(2) * np.arange(clean.shape[1])).sum(1),
+                      (weights.sum(1) * np.arange(clean.shape[2])).sum(1)], 1) / weights.sum((1, 2))[:, None]
+    assert np.abs(object_centres(degraded) - truth).max() < 2.0          # found from the degraded image alone
+    x = network_input(degraded, 64)
+    assert x.shape == (len(rows), 3, 64, 64)
+    torch.testing.assert_close(x[:, 0] * 0.229 + 0.485, x[:, 1] * 0.224 + 0.456)      # one channel, replicated
+    crop = centred_crops(degraded, 64, object_centres(degraded))
+    np.testing.assert_allclose(x[:, 0].numpy() * 0.229 + 0.485, np.sqrt(np.clip(crop, 0, 1)), atol=1e-6)
+    edge = centred_crops(degraded[:1], 64, np.array([[0.0, 0.0]]))
+    assert edge[0, 0, 0] == np.median(degraded[0]) and edge[0, -1, -1] == degraded[0, 31, 31]
+
+
+def test_pose_net_head_sizes_follow_the_representation():
+    for rotation, size in (("svd", 9), ("6d", 6), ("quat", 4), ("euler", 3)):
+        net = PoseNet("resnet18", rotation)
+        assert [m.out_features for m in net.head if hasattr(m, "out_features")] == [384, 96, size]
+        assert [m.out_features for m in PoseNet("resnet18", rotation, []).head] == [size]
+    assert PoseNet("resnet50").head[0].in_features == 2048
+    with pytest.raises(SpecError, match="backbone = 'vgg16': one of resnet18, resnet50"):
+        PoseNet("vgg16")
+
+
+def test_nearest_train_returns_the_rotation_of_a_copied_training_image(tiny_dataset):
+    _, _, train_rows = split_rows(tiny_dataset, "nominal", "train")
+    images, rotations = load_images(tiny_dataset, train_rows.degraded_path), _rotations(train_rows)
+    method = NearestTrain().fit(images, rotations)
+    np.testing.assert_array_equal(method.predict(images[[3, 7]]), rotations[[3, 7]])
+    with pytest.raises(SpecError, match="one \\(3, 3\\) rotation per training image"):
+        NearestTrain().fit(images, rotations[:3])
+    with pytest.raises(SpecError, match="fit\\(train_images, train_rotations\\) before predict"):
+        NearestTrain().predict(images)
+
+
+def test_pose_records_on_recovery_variants_and_transfer(pose_run, tiny_dataset):
+    result, out = pose_run
+    results = out / "results"
+    nearest = evaluate("nearest-train", tiny_dataset, out=results, recovery="gk-tikhonov", progress=False).record
+    assert nearest["fit"]["split"] == "train" and nearest["fit"]["images"] == 16
+    assert nearest["recovery"]["label"] == "gk-tikhonov" and nearest["failed"] == 0
+    own = evaluate("resnet18-svd", tiny_dataset, out=results, params={"checkpoint": str(result.best)},
+                   progress=False).record
+    assert own["transfer"] is False and own["checkpoint"]["input"]["label"] == "none"
+    assert own["method"]["label"].startswith("resnet18-svd-cpu-")          # changed settings: a hashed label
+    other = evaluate("resnet18-svd", tiny_dataset, out=results, recovery="gk-tikhonov",
+                     params={"checkpoint": str(result.best)}, progress=False).record
+    assert other["transfer"] is True and other["recovery"]["label"] == "gk-tikhonov"
+    samples = pd.read_parquet(results / "iss-tiny-1.0.0" / "nominal" / "test" / "pose" / "none"
+                              / f"{own['method']['label']}.parquet")
+    _, _, test_rows = split_rows(tiny_dataset, "nominal", "test")
+    np.testing.assert_array_equal(samples[ROTATION_COLUMNS].to_numpy(), test_rows[ROTATION_COLUMNS].to_numpy())
+    with pytest.raises(SpecError, match="none at checkpoints/iss-tiny-1.0.0/nominal/pose/gk-tikhonov/"
+                                        "resnet18-svd-cpu/best.pt; train one with .* --recovery gk-tikhonov"):
+        evaluate("resnet18-svd", tiny_dataset, out=results, recovery="gk-tikhonov", progress=False)

@@ -16,8 +16,6 @@ quote ratios measured in the same run.
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
 import torch
@@ -26,27 +24,10 @@ from rsobench.learn.lookahead import Lookahead
 from rsobench.learn.resnet import PoseNet, network_input
 from rsobench.learn.rotations import rotation_loss
 from rsobench.learn.train import resolve_device, train_settings
+from timing import median_rate
 
 FRAME = (135, 240)
 CASES = (("resnet18", 96, 16), ("resnet18", 0, 16), ("resnet50", 96, 32), ("resnet50", 0, 32))
-
-
-def _sync(device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-
-
-def _median_rate(run, images: int, steps: int, repeats: int, device) -> float:
-    run()
-    rates = []
-    for _ in range(repeats):
-        _sync(device)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            run()
-        _sync(device)
-        rates.append(images * steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
 
 
 def main() -> None:
@@ -78,13 +59,13 @@ def main() -> None:
         model.train()
         for onednn in (True, False):
             torch.backends.mkldnn.enabled = onednn
-            rates[onednn] = _median_rate(step, batch, args.steps, args.repeats, device)
+            rates[onednn] = median_rate(step, batch, args.steps, args.repeats, device)
         torch.backends.mkldnn.enabled = True
         model.eval()
         with torch.no_grad():
-            infer = _median_rate(lambda: model.rotations(model(network_input(frames, crop).to(device))), batch,
+            infer = median_rate(lambda: model.rotations(model(network_input(frames, crop).to(device))), batch,
                                  args.steps, args.repeats, device)
-            features = _median_rate(lambda: model.backbone(x), batch, args.steps, args.repeats, device)
+            features = median_rate(lambda: model.backbone(x), batch, args.steps, args.repeats, device)
         shape = f"{crop} x {crop} crop" if crop else f"{FRAME[0]} x {FRAME[1]} frame"
         print(f"{backbone} on a {shape} (head {head or 'linear'}, batch {batch}): training {rates[True]:.1f} images/s "
               f"with oneDNN, {rates[False]:.1f} without ({rates[True] / rates[False]:.2f}x); inference "

@@ -14,21 +14,15 @@ warm-up step, on random inputs of the dataset's shape. Runs on the GPU when one 
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import torch
 
 from rsobench.learn.lookahead import Lookahead
 from rsobench.learn.train import resolve_device, train_settings
 from rsobench.learn.unet import UNet, parameter_count
+from timing import median_rate
 
 FRAME = (135, 240)
-
-
-def _sync(device) -> None:
-    if device.type == "cuda":
-        torch.cuda.synchronize()
 
 
 def train_rate(model, optimizer, shape, batch: int, steps: int, repeats: int, device) -> float:
@@ -42,32 +36,14 @@ def train_rate(model, optimizer, shape, batch: int, steps: int, repeats: int, de
         optimizer.step()
 
     model.train()
-    step()
-    rates = []
-    for _ in range(repeats):
-        _sync(device)
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step()
-        _sync(device)
-        rates.append(batch * steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    return median_rate(step, batch, steps, repeats, device)
 
 
 def inference_rate(model, batch: int, steps: int, repeats: int, device) -> float:
     x = torch.rand(batch, 1, *FRAME, device=device)
     model.eval()
-    rates = []
     with torch.no_grad():
-        model(x)
-        for _ in range(repeats):
-            _sync(device)
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                model(x)
-            _sync(device)
-            rates.append(batch * steps / (time.perf_counter() - t0))
-    return statistics.median(rates)
+        return median_rate(lambda: model(x), batch, steps, repeats, device)
 
 
 def main() -> None:

@@ -140,10 +140,10 @@ class PoseJob:
         self.manifest, condition, train_rows = split_rows(folder, condition, "train")
         _, _, val_rows = split_rows(folder, condition, "val")
         self.condition = condition
+        state, weights_info = backbone_weights(settings.backbone, settings.weights, settings.weights_file)
         train = restored_split(folder, recovery, recovery_params, "train", condition, results, progress)
         val = restored_split(folder, recovery, recovery_params, "val", condition, results, progress)
         self.recovery_label = train.entry["label"]
-        state, weights_info = backbone_weights(settings.backbone, settings.weights, settings.weights_file)
         self.model = seeded_model(lambda: PoseNet(settings.backbone, settings.rotation, settings.head),
                                   settings.seed)
         if state is not None:
@@ -227,17 +227,7 @@ class PoseJob:
 class ResNetPose(TrainedMethod):
     """ResNet features and a rotation head, trained by ``rsobench train`` (CPU defaults:
     ResNet18 from random initialisation on a 96 px object-centred crop, SVD head).
-
-    Parameters
-    ----------
-    preset : str
-        The preset the checkpoint must be of.
-    checkpoint : path
-        A ``best.pt`` or ``last.pt`` written by ``rsobench train``.
-    batch_size : int
-        Images per forward pass.
-    device : {"auto", "cpu", "cuda"}
-    """
+    Parameters as :class:`~rsobench.learn.checkpoint.TrainedMethod`."""
 
     name = "resnet18-svd"
     task = "pose"

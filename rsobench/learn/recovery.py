@@ -190,17 +190,8 @@ class RecoveryJob:
 
 class UNetRecovery(TrainedMethod):
     """U-Net trained on degraded / clean pairs (the paper's best recovery method).
-
-    Parameters
-    ----------
-    preset : str
-        The preset the checkpoint must be of (``cpu`` or ``paper``).
-    checkpoint : path
-        A ``best.pt`` or ``last.pt`` written by ``rsobench train``.
-    batch_size : int
-        Images per forward pass.
-    device : {"auto", "cpu", "cuda"}
-    """
+    Parameters as :class:`~rsobench.learn.checkpoint.TrainedMethod` (presets ``cpu``,
+    ``paper``)."""
 
     name = "unet"
     task = "recovery"

@@ -41,6 +41,7 @@ from .checkpoint import load_checkpoint, save_checkpoint
 
 JOBS = {"unet": "rsobench.learn.recovery:RecoveryJob", "gk-unet": "rsobench.learn.recovery:RecoveryJob",
         "resnet18-svd": "rsobench.learn.pose:PoseJob", "resnet50-svd": "rsobench.learn.pose:PoseJob"}
+LR_SCHEDULES = ("constant", "cosine")
 NOT_IN_LABEL = ("epochs", "preset", "weights_file")   # a run may be extended; a file is named by its sha256
 
 
@@ -55,6 +56,7 @@ class TrainSettings:
     epochs: int
     batch_size: int
     lr: float
+    lr_schedule: str
     lookahead_k: int
     lookahead_alpha: float
     patience: int
@@ -66,6 +68,8 @@ class TrainSettings:
         check_number("--epochs", self.epochs, 1, 100_000, integer=True)
         check_number("--batch-size", self.batch_size, 1, 4096, integer=True)
         check_number("lr", self.lr, 1e-8, 1.0)
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise SpecError("lr_schedule", self.lr_schedule, f"one of {', '.join(LR_SCHEDULES)}")
         check_number("lookahead_k", self.lookahead_k, 1, 1000, integer=True)
         check_number("lookahead_alpha", self.lookahead_alpha, 0.0, 1.0)
         check_number("patience", self.patience, 1, 100_000, integer=True)
@@ -165,6 +169,16 @@ def epoch_generator(seed: int, epoch: int):
     return torch.Generator().manual_seed(int(state[0] % 2**63))
 
 
+def epoch_lr(settings: TrainSettings, epoch: int) -> float:
+    """The learning rate of an epoch (1-based): ``lr`` throughout (``constant``, the
+    paper's), or from ``lr`` down along half a cosine over ``epochs`` (``cosine``;
+    Loshchilov & Hutter 2017, without restarts), so it depends on the epoch alone and a
+    resumed run continues the same schedule."""
+    if settings.lr_schedule == "constant":
+        return settings.lr
+    return 0.5 * settings.lr * (1 + math.cos(math.pi * (epoch - 1) / settings.epochs))
+
+
 def seeded_model(build, seed: int):
     """``build()`` with the initial weights drawn from ``seed`` (the global RNG is restored)."""
     import torch
@@ -249,6 +263,8 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
         while state["epoch"] < settings.epochs and state["stale_epochs"] < settings.patience:
             epoch = state["epoch"] + 1
             t0 = time.perf_counter()
+            for group in optimizer.optimizer.param_groups:
+                group["lr"] = epoch_lr(settings, epoch)
             job.trainable.train()
             total, seen = 0.0, 0
             bar = tqdm(total=job.train_size, desc=f"{job.method} epoch {epoch}/{settings.epochs}", unit="image",

@@ -4,6 +4,9 @@ pose records on recovery variants, on the real tiny dataset."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -20,6 +23,8 @@ from rsobench.learn.resnet import PoseNet, backbone_weights, network_input
 from rsobench.learn.train import train
 from rsobench.methods.pose import NearestTrain, centred_crops, object_centres
 from rsobench.methods.store import split_rows
+
+from conftest import REPO
 
 CHANCE = np.pi / 2 + 2 / np.pi
 SMALL = {"crop_px": 64, "jitter_px": 2, "deterministic": True, "patience": 100}
@@ -81,13 +86,18 @@ def test_an_extended_run_resumes_to_the_same_weights(tiny_dataset, tmp_path):
         train("resnet18-svd", tiny_dataset, out=tmp_path / "parts", recovery="gk-tikhonov", **settings)
 
 
-def test_missing_imagenet_weights_say_both_ways_to_provide_them(tmp_path, monkeypatch):
+def test_missing_imagenet_weights_say_both_ways_to_provide_them(tiny_dataset, tmp_path, monkeypatch):
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "empty-cache"))
     with pytest.raises(SpecError) as error:
         backbone_weights("resnet50", "imagenet")
     message = str(error.value)
     assert "weights = 'imagenet'" in message and "resnet50-11ad3fa6.pth is not in torch's cache" in message
     assert "weights_file=PATH" in message and "weights=none" in message
+    run = subprocess.run([sys.executable, "-m", "rsobench.cli", "train", "resnet50-svd", "--dataset", str(tiny_dataset),
+                          "--out", str(tmp_path / "ck"), "--results", str(tmp_path / "r"), "--no-progress"],
+                         capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert run.returncode == 2 and run.stderr.count("\n") == 1 and "weights_file=PATH" in run.stderr
+    assert not (tmp_path / "r").exists()          # refused before any recovery ran
 
 
 def _local_weights(tmp_path) -> str:

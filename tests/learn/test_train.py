@@ -153,3 +153,15 @@ def test_gk_unet_trains_on_stored_gk_restorations(tiny_dataset, tmp_path):
     record = evaluate("gk-unet", tiny_dataset, out=tmp_path / "results", params={"checkpoint": str(result.best)},
                       progress=False).record
     assert record["method"]["label"] == result.folder.name and record["failed"] == 0     # gk-unet-cpu-<hash>
+
+
+def test_learning_rate_schedules_depend_on_the_epoch_alone():
+    from rsobench.learn.train import epoch_lr, train_settings
+
+    constant = train_settings("unet", epochs=4)
+    assert [epoch_lr(constant, e) for e in (1, 2, 3, 4)] == [1e-3] * 4
+    cosine = train_settings("resnet18-svd", {"lr_schedule": "cosine"}, epochs=4)
+    np.testing.assert_allclose([epoch_lr(cosine, e) for e in (1, 2, 3, 4)],
+                               [1e-3 * (1 + np.cos(np.pi * k / 4)) / 2 for k in range(4)])
+    with pytest.raises(SpecError, match="lr_schedule = 'linear': one of constant, cosine"):
+        train_settings("unet", {"lr_schedule": "linear"})

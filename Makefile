@@ -19,7 +19,6 @@ DEMO_DATASET := data/iss-small-1.0.0
 RECOVERY := none arnoldi-tikhonov hgmres gk-tikhonov
 LEARNED := unet gk-unet
 POSE_RECOVERY := none gk-tikhonov gk-unet unet
-POSE_CONTROLS := random nearest-train
 
 demo: $(STAMP)
 	$(BIN)/rsobench generate --out data
@@ -29,10 +28,9 @@ demo: $(STAMP)
 	for recovery in $(POSE_RECOVERY); do \
 		$(BIN)/rsobench train resnet18-svd --recovery $$recovery --dataset $(DEMO_DATASET) --out checkpoints --results results \
 		&& $(BIN)/rsobench evaluate resnet18-svd --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
-		for control in $(POSE_CONTROLS); do \
-			$(BIN)/rsobench evaluate $$control --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
-		done; \
+		$(BIN)/rsobench evaluate nearest-train --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
 	done
+	$(BIN)/rsobench evaluate random --recovery none --dataset $(DEMO_DATASET) --out results
 	$(BIN)/rsobench leaderboard --results results --out results/leaderboard
 
 test: $(STAMP)

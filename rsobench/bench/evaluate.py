@@ -20,6 +20,7 @@ the leaderboard never re-runs a method.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -93,6 +94,7 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, batch_siz
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
     restored = restored_images(folder, method, split, condition, params, out, noise, kernel, batch_size, progress)
+    warn_on_training_split(restored.method, manifest, condition, split)
     clean = load_images(folder, rows.clean_path)
     table = rows[["sample_id", "rotation_group", "noise_scale", "noise_sigma_true"]].copy()
     table = table.merge(restored.samples, on="sample_id", how="left", validate="one_to_one")
@@ -214,6 +216,16 @@ def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, p
     })
     write_record(path, record)
     return EvaluateResult(record, path, samples_path)
+
+
+def warn_on_training_split(instance, manifest: dict, condition: str, split: str) -> None:
+    """A learned method scored on the very split it was trained on gets a warning (not
+    when its output of that split is another method's training input, as for pose)."""
+    training = getattr(instance, "training", None)
+    if training and split == "train" and training["dataset"]["spec_sha256"] == manifest["spec_sha256"] \
+            and training["condition"] == condition:
+        warnings.warn(f"{manifest['dataset_id']} {condition}/train is the split this checkpoint was trained on: "
+                      "its scores there measure fit, not recovery", UserWarning, stacklevel=4)
 
 
 def _write_examples(path: Path, table: pd.DataFrame, rows: pd.DataFrame, restored: np.ndarray, clean: np.ndarray,

@@ -455,8 +455,9 @@ def _pose_outputs(items, out: Path, stem: str, dataset_id: str, condition: str, 
         _write_md_csv(out / f"{stem}-pose-errors", errors, texts[-1])
         learned = [r for r in analysed if r.get("checkpoint")]
         best = min(learned, key=lambda r: r["metrics"]["angular_error"].get("mean", np.inf)) if learned else None
-        names = {_run(r): "{} after {}".format(*_run(r)) for r in analysed}
-        error_figure({names[_run(r)]: samples[_run(r)] for r in analysed}, out / f"{stem}-pose-errors.png", title,
+        shown = [r for r in analysed if _family(r) != "random"] or analysed    # chance is the figure's dashed curve
+        names = {_run(r): "{} after {}".format(*_run(r)) for r in shown}
+        error_figure({names[_run(r)]: samples[_run(r)] for r in shown}, out / f"{stem}-pose-errors.png", title,
                      highlight=names[_run(best)] if best else None)
     for suffix, frame_of, markdown_of, what in (
             ("ablation", pose_ablation_frame, pose_ablation_markdown, "rotation representation"),

@@ -176,7 +176,7 @@ class PoseJob:
     def run_dir(self, out: Path, label: str) -> Path:
         return out / self.manifest["dataset_id"] / self.condition / "pose" / self.recovery_label / label
 
-    def _inputs(self, index, generator=None):
+    def _inputs(self, index, generator):
         """Network inputs of training images ``index`` (cached features, or crops with jitter)."""
         import torch
 
@@ -185,7 +185,7 @@ class PoseJob:
         if self.settings.frozen:
             return self.x_train[index]
         offsets = None
-        if generator is not None and self.settings.jitter_px:
+        if self.settings.jitter_px:
             jitter = self.settings.jitter_px
             offsets = torch.randint(-jitter, jitter + 1, (len(index), 2), generator=generator).numpy()
         return network_input(self.train_images[index], self.settings.crop_px, self.centres[index], offsets)

@@ -153,7 +153,6 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
         params = resolve(params, folder, manifest, condition)
     instance = get_method(method, task="recovery", **params)
     resolved = dict(getattr(instance, "params", params))
-    _warn_on_training_split(instance, manifest, condition, split)
     key = {
         "dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"], "condition": condition,
         "split": split, "method": method, "params": resolved, "noise": noise, "kernel": kernel,
@@ -216,15 +215,6 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
     }
     write_json(entry_dir / ENTRY_FILE, entry)
     return Restored(images, samples, entry, entry_dir, computed=True, method=instance)
-
-
-def _warn_on_training_split(instance, manifest: dict, condition: str, split: str) -> None:
-    """A learned method scored on the very split it was trained on gets a warning."""
-    training = getattr(instance, "training", None)
-    if training and split == "train" and training["dataset"]["spec_sha256"] == manifest["spec_sha256"] \
-            and training["condition"] == condition:
-        warnings.warn(f"{manifest['dataset_id']} {condition}/train is the split this checkpoint was trained on: "
-                      "its scores there measure fit, not recovery", UserWarning, stacklevel=3)
 
 
 def _read_entry(entry_dir: Path, key_sha: str, instance) -> Restored | None:

@@ -1,6 +1,6 @@
 """Training, inference and feature-extraction speed of the pose networks, in images per second (medians).
 
-Usage: python benchmarks/bench_pose.py [--repeats 5] [--steps 4] [--device auto]
+Usage: python benchmarks/bench_pose.py [--repeats 5] [--steps 4] [--device auto] [--cases resnet50:0 ...]
 
 For each (backbone, crop) of the presets (resnet18-svd cpu: ResNet18 on a 96 px crop;
 resnet50-svd paper: ResNet50 on full 135 x 240 frames) and the other crop for
@@ -35,12 +35,14 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--steps", type=int, default=4)
     parser.add_argument("--device", default="auto")
+    parser.add_argument("--cases", nargs="*", default=[f"{b}:{c}" for b, c, _ in CASES],
+                        help="backbone:crop pairs to time (crop 0 = full frame)")
     args = parser.parse_args()
     device = resolve_device(args.device)
     print(f"device {device}, torch {torch.__version__}, {torch.get_num_threads()} threads")
     defaults = {s.backbone: s for s in (train_settings("resnet18-svd"), train_settings("resnet50-svd"))}
     rng = np.random.default_rng(0)
-    for backbone, crop, batch in CASES:
+    for backbone, crop, batch in (case for case in CASES if f"{case[0]}:{case[1]}" in args.cases):
         head = defaults[backbone].head
         model = PoseNet(backbone, "svd", head).to(device)
         optimizer = Lookahead(torch.optim.Adam(model.parameters(), lr=1e-3), k=6)

@@ -94,7 +94,7 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, batch_siz
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
     restored = restored_images(folder, method, split, condition, params, out, noise, kernel, batch_size, progress)
-    warn_on_training_split(restored.method, manifest, condition, split)
+    _warn_on_training_split(restored.method, manifest, condition, split)
     clean = load_images(folder, rows.clean_path)
     table = rows[["sample_id", "rotation_group", "noise_scale", "noise_sigma_true"]].copy()
     table = table.merge(restored.samples, on="sample_id", how="left", validate="one_to_one")
@@ -160,6 +160,7 @@ def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, p
         instance.fit(reference.images[ok], train_rows[ROTATION_COLUMNS].to_numpy(np.float64).reshape(-1, 3, 3)[ok])
         fitted = {"split": "train", "images": int(ok.sum()), "images_sha256": reference.sha256}
 
+    _warn_on_training_split(instance, manifest, condition, split, fitted is not None)
     usable = ~restored.samples.failed.to_numpy(bool)
     n = len(rows)
     predicted = np.full((n, 3, 3), np.nan)
@@ -218,14 +219,16 @@ def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, p
     return EvaluateResult(record, path, samples_path)
 
 
-def warn_on_training_split(instance, manifest: dict, condition: str, split: str) -> None:
-    """A learned method scored on the very split it was trained on gets a warning (not
-    when its output of that split is another method's training input, as for pose)."""
+def _warn_on_training_split(instance, manifest: dict, condition: str, split: str, fitted: bool = False) -> None:
+    """A method scored on the very split it learnt from (a checkpoint's training split, or
+    the split ``fit`` was given) gets a warning; a store entry of that split used as
+    another method's training input does not."""
     training = getattr(instance, "training", None)
-    if training and split == "train" and training["dataset"]["spec_sha256"] == manifest["spec_sha256"] \
-            and training["condition"] == condition:
-        warnings.warn(f"{manifest['dataset_id']} {condition}/train is the split this checkpoint was trained on: "
-                      "its scores there measure fit, not recovery", UserWarning, stacklevel=4)
+    trained_here = bool(training) and training["dataset"]["spec_sha256"] == manifest["spec_sha256"] \
+        and training["condition"] == condition
+    if split == "train" and (trained_here or fitted):
+        warnings.warn(f"{manifest['dataset_id']} {condition}/train is the split this method learnt from: "
+                      "its scores there measure fit, not generalisation", UserWarning, stacklevel=4)
 
 
 def _write_examples(path: Path, table: pd.DataFrame, rows: pd.DataFrame, restored: np.ndarray, clean: np.ndarray,

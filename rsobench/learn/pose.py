@@ -14,8 +14,9 @@ ImageNet weights cannot be downloaded everywhere, so the same code has CPU defau
 "none"``) on a 96 px crop centred on the object, with a random shift of the crop of up to
 ``jitter_px`` pixels as its only augmentation (a flip or a perspective change would
 change the pose the label states), and one linear layer from its 512 features to the 9
-outputs (``head = []``): from random initialisation the paper's 384-96 head left the val
-error at chance for 10 epochs here, where the linear head was at 1.63 rad after 5.
+outputs (``head = []``): from random initialisation the paper's 384-96 head kept the val
+error near chance (1.96-2.17 rad) for 10 epochs here, where the linear head was at 1.63
+rad after 5.
 
 Every pose method learns from, and is scored on, the output of a recovery method
 (``recovery``; ``none``: the degraded images), taken from the restored-image store for

@@ -50,10 +50,12 @@ def test_training_learns_the_rotations_it_is_shown(pose_run, tiny_dataset):
     log = pd.read_csv(result.log)
     assert list(log.columns) == ["epoch", "train_loss", "val_angular_error", "val_median_error", "val_acc_30deg",
                                  "seconds"]
-    assert result.selection == "val_angular_error" and result.best_val == pytest.approx(log.val_angular_error.min(), rel=1e-5)
+    assert result.selection == "val_angular_error"
+    assert result.best_val == pytest.approx(log.val_angular_error.min(), rel=1e-5)
     assert log.train_loss.iloc[-5:].mean() < 0.5 * log.train_loss.iloc[:5].mean()
-    fit = evaluate("resnet18-svd", tiny_dataset, split="train", out=out / "fit", params={"checkpoint": str(result.last)},
-                   progress=False).record
+    with pytest.warns(UserWarning, match="the split this method learnt from"):
+        fit = evaluate("resnet18-svd", tiny_dataset, split="train", out=out / "fit",
+                       params={"checkpoint": str(result.last)}, progress=False).record
     assert fit["metrics"]["angular_error"]["mean"] < 0.5 * CHANCE
     assert result.folder.relative_to(out / "checkpoints").parts[:4] == ("iss-tiny-1.0.0", "nominal", "pose", "none")
     checkpoint = load_checkpoint(result.best, method="resnet18-svd")
@@ -186,6 +188,9 @@ def test_pose_records_on_recovery_variants_and_transfer(pose_run, tiny_dataset):
     nearest = evaluate("nearest-train", tiny_dataset, out=results, recovery="gk-tikhonov", progress=False).record
     assert nearest["fit"]["split"] == "train" and nearest["fit"]["images"] == 16
     assert nearest["recovery"]["label"] == "gk-tikhonov" and nearest["failed"] == 0
+    with pytest.warns(UserWarning, match="the split this method learnt from"):
+        own_split = evaluate("nearest-train", tiny_dataset, split="train", out=results, progress=False).record
+    assert own_split["metrics"]["angular_error"]["max"] < 1e-6      # its own templates: the training labels
     own = evaluate("resnet18-svd", tiny_dataset, out=results, params={"checkpoint": str(result.best)},
                    progress=False).record
     assert own["transfer"] is False and own["checkpoint"]["input"]["label"] == "none"

@@ -125,7 +125,7 @@ def test_learned_method_in_evaluate_and_the_leaderboard(trained, tiny_dataset, t
     other = evaluate("unet", tiny_dataset, condition="poor-seeing", out=results,
                      params={"checkpoint": str(trained.best)}, progress=False).record
     assert other["transfer"] is True        # trained on nominal, scored on poor-seeing
-    with pytest.warns(UserWarning, match="the split this checkpoint was trained on"):
+    with pytest.warns(UserWarning, match="the split this method learnt from"):
         evaluate("unet", tiny_dataset, split="train", out=results, params={"checkpoint": str(trained.best)},
                  progress=False)
     build_leaderboard(results, tmp_path / "board")

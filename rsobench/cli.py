@@ -236,6 +236,16 @@ def _info(args) -> int:
     return 0
 
 
+def add_recovery_options(parser: argparse.ArgumentParser, verb: str) -> None:
+    """``--recovery``, ``--recovery-param`` and ``--recovery-checkpoint`` (read by :func:`recovery_params`)."""
+    parser.add_argument("--recovery", default="none",
+                        help=f"pose methods: the recovery method whose output they {verb} (none: the degraded images)")
+    parser.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
+                        help="parameter of the --recovery method (repeatable)")
+    parser.add_argument("--recovery-checkpoint", default=None,
+                        help="checkpoint of a learned --recovery method (unet, gk-unet)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     parser = argparse.ArgumentParser(
@@ -288,12 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--checkpoint", default=None,
                     help="learned methods: a checkpoint of rsobench train (default: the best one of the preset "
                          "under checkpoints/<dataset>/<condition>/)")
-    ev.add_argument("--recovery", default="none",
-                    help="pose methods: the recovery method whose output they see (none: the degraded images)")
-    ev.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
-                    help="parameter of the --recovery method (repeatable)")
-    ev.add_argument("--recovery-checkpoint", default=None,
-                    help="checkpoint of a learned --recovery method (unet, gk-unet)")
+    add_recovery_options(ev, "see")
     ev.add_argument("--noise", default="estimated", choices=["estimated", "oracle"],
                     help="noise figure recovery methods get: estimated from the degraded frame and the sensor "
                          "model, or the true one (an oracle)")
@@ -319,12 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", default="checkpoints", help="checkpoint folder")
     tr.add_argument("--device", default="auto", help="auto, cpu or cuda")
     tr.add_argument("--seed", type=int, default=0, help="seed of the weights, batch order and augmentation")
-    tr.add_argument("--recovery", default="none",
-                    help="pose methods: the recovery method whose output they learn from (none: the degraded images)")
-    tr.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
-                    help="parameter of the --recovery method (repeatable)")
-    tr.add_argument("--recovery-checkpoint", default=None,
-                    help="checkpoint of a learned --recovery method (unet, gk-unet)")
+    add_recovery_options(tr, "learn from")
     tr.add_argument("--results", default="results",
                     help="results folder whose restored-image store gives gk-unet and the pose methods their inputs")
     tr.add_argument("--no-progress", action="store_true", help="hide the progress bars")

@@ -170,9 +170,12 @@ class PoseJob:
         else:
             from ..methods.pose import object_centres
 
+            from .resnet import network_input
+
             self.trainable = self.model
-            self.train_images, self.val_images = train.images, val.images
+            self.train_images = train.images
             self.centres = object_centres(train.images)
+            self.x_val = network_input(val.images, settings.crop_px)      # fixed: prepared once
 
     def run_dir(self, out: Path, label: str) -> Path:
         return out / self.manifest["dataset_id"] / self.condition / "pose" / self.recovery_label / label
@@ -210,15 +213,10 @@ class PoseJob:
     def validate(self) -> dict:
         import torch
 
-        from .resnet import network_input
-
         predicted = []
         with torch.no_grad():
             for start in range(0, len(self.r_val), FEATURE_BATCH):
-                if self.settings.frozen:
-                    x = self.x_val[start:start + FEATURE_BATCH]
-                else:
-                    x = network_input(self.val_images[start:start + FEATURE_BATCH], self.settings.crop_px)
+                x = self.x_val[start:start + FEATURE_BATCH]
                 predicted.append(self.model.rotations(self._outputs(x.to(self.device))).cpu())
         errors = angular_errors(torch.cat(predicted).double(), self.r_val.double()).numpy()
         return {"val_angular_error": float(errors.mean()), "val_median_error": float(np.median(errors)),

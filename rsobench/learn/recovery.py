@@ -24,6 +24,7 @@ import numpy as np
 
 from ..dataset.layout import load_images
 from ..errors import SpecError, check_number
+from ..methods.pose import object_centres
 from ..methods.store import restored_images, split_rows
 from .checkpoint import TrainedMethod
 from .train import TrainSettings, seeded_model
@@ -56,17 +57,6 @@ class UNetSettings(TrainSettings):
         from .unet import UNetConfig
 
         return UNetConfig(base_filters=self.base_filters, depth=self.depth, residual=self.residual)
-
-
-def object_centroids(clean: np.ndarray) -> np.ndarray:
-    """(N, 2) intensity centroids (row, column) of clean images: where the object is."""
-    weights = np.clip(clean, 0, None).astype(np.float64)
-    total = weights.sum(axis=(1, 2))
-    h, w = clean.shape[1:]
-    rows = (weights.sum(axis=2) * np.arange(h)).sum(axis=1) / np.where(total > 0, total, 1)
-    cols = (weights.sum(axis=1) * np.arange(w)).sum(axis=1) / np.where(total > 0, total, 1)
-    rows[total <= 0], cols[total <= 0] = h / 2, w / 2
-    return np.stack([rows, cols], axis=1)
 
 
 def training_batch(inputs, targets, centroids, index, settings: UNetSettings, generator):
@@ -155,7 +145,7 @@ class RecoveryJob:
         self.val_x, _ = training_inputs(method, folder, val_rows, "val", condition, results, progress)
         train_y = load_images(folder, train_rows.clean_path)
         self.val_y = load_images(folder, val_rows.clean_path)
-        self.centroids = object_centroids(train_y)
+        self.centroids = object_centres(train_y)     # on the clean images: sky 0, no threshold
         self.x_train, self.y_train = torch.from_numpy(train_x), torch.from_numpy(train_y)
         self.train_size = len(train_rows)
         self.provenance = {"method": method, "dataset": {"dataset_id": self.manifest["dataset_id"],

@@ -54,7 +54,8 @@ class EvaluateResult:
 def evaluate(method: str, dataset: str | Path, split: str = "test", condition: str | None = None,
              params: dict | None = None, out: str | Path = "results", batch_size: int = 8,
              progress: bool = True, recovery: str = "none", recovery_params: dict | None = None,
-             noise: str = "estimated", kernel: str = "epsf") -> EvaluateResult:
+             noise: str = "estimated", kernel: str = "epsf", workers: int = 1,
+             scheduler: str | None = None) -> EvaluateResult:
     """Score a recovery or pose method on one split of a dataset.
 
     Parameters
@@ -78,22 +79,26 @@ def evaluate(method: str, dataset: str | Path, split: str = "test", condition: s
         The noise figure recovery methods get (see :mod:`rsobench.methods.store`).
     kernel : {"epsf", "effective"}
         The deconvolution kernel recovery methods get.
+    workers, scheduler : int, str
+        Where the recovery runs (chunks of batches on dask.distributed: a LocalCluster of
+        ``workers`` processes, or the cluster of ``scheduler``); the per-sample results
+        are the same as in this process. A pose method's ``predict`` runs here, once.
     """
     check_run_options(split, noise, kernel, batch_size)
+    run = {"noise": noise, "kernel": kernel, "batch_size": batch_size, "progress": progress,
+           "workers": workers, "scheduler": scheduler}
     if method_task(method_class(method), method) == "recovery":
         if recovery != "none" or recovery_params:
             raise SpecError("--recovery", recovery, "only with a pose method (this is a recovery method)")
-        return _evaluate_recovery(method, dataset, split, condition, params, out, batch_size, progress, noise, kernel)
-    return _evaluate_pose(method, dataset, split, condition, params or {}, out, batch_size, progress,
-                          recovery, recovery_params or {}, noise, kernel)
+        return _evaluate_recovery(method, dataset, split, condition, params, out, run)
+    return _evaluate_pose(method, dataset, split, condition, params or {}, out, recovery, recovery_params or {}, run)
 
 
-def _evaluate_recovery(method, dataset, split, condition, params, out, batch_size, progress,
-                       noise, kernel) -> EvaluateResult:
+def _evaluate_recovery(method, dataset, split, condition, params, out, run: dict) -> EvaluateResult:
     wall = time.perf_counter()
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
-    restored = restored_images(folder, method, split, condition, params, out, noise, kernel, batch_size, progress)
+    restored = restored_images(folder, method, split, condition, params, out, **run)
     _warn_on_training_split(restored.method, manifest, condition, split)
     clean = load_images(folder, rows.clean_path)
     table = rows[["sample_id", "rotation_group", "noise_scale", "noise_sigma_true"]].copy()
@@ -116,7 +121,8 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, batch_siz
         record["transfer"] = training["dataset"]["spec_sha256"] != manifest["spec_sha256"] or \
             training["condition"] != condition
     record.update({
-        "inputs": {"noise": noise, "kernel": kernel},
+        "inputs": {"noise": run["noise"], "kernel": run["kernel"]},
+        "execution": _execution(run, restored.computed),
         "metrics": {name: summarize(table[name]) for name in RECOVERY_METRICS},
         "samples": len(table),
         "failed": int(table.failed.sum()),
@@ -133,28 +139,25 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, batch_siz
     return EvaluateResult(record, path, samples_path)
 
 
-def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, progress,
-                   recovery, recovery_params, noise, kernel) -> EvaluateResult:
+def _evaluate_pose(method, dataset, split, condition, params, out, recovery, recovery_params,
+                   run: dict) -> EvaluateResult:
     wall = time.perf_counter()
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
     method_class(method)              # an unknown name fails before any recovery runs
-    restored = restored_images(folder, recovery, split, condition, recovery_params, out, noise, kernel,
-                               batch_size, progress)
+    restored = restored_images(folder, recovery, split, condition, recovery_params, out, **run)
     variant = {"name": recovery, "label": restored.entry["label"]}
     upstream_path = record_path(out, manifest["dataset_id"], condition, split, "recovery", variant["label"])
     upstream = load_record(upstream_path) if upstream_path.is_file() else None
     if upstream is None or upstream.get("restored", {}).get("images_sha256") != restored.sha256:
-        upstream = _evaluate_recovery(recovery, folder, split, condition, recovery_params, out, batch_size,
-                                      progress, noise, kernel).record
+        upstream = _evaluate_recovery(recovery, folder, split, condition, recovery_params, out, run).record
     resolve = getattr(method_class(method), "resolve_params", None)
     if resolve is not None:
         params = resolve(dict(params), folder, manifest, condition, recovery=variant)
     instance = get_method(method, task="pose", **params)
     fitted = None
     if callable(getattr(instance, "fit", None)):       # a method that needs the train split (nearest-train)
-        reference = restored_images(folder, recovery, "train", condition, recovery_params, out, noise, kernel,
-                                    batch_size, progress)
+        reference = restored_images(folder, recovery, "train", condition, recovery_params, out, **run)
         train_rows = split_rows(folder, condition, "train")[2]
         ok = ~reference.samples.failed.to_numpy(bool)
         instance.fit(reference.images[ok], train_rows[ROTATION_COLUMNS].to_numpy(np.float64).reshape(-1, 3, 3)[ok])
@@ -204,7 +207,8 @@ def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, p
         "recovery": {"label": restored.entry["label"], "name": recovery, "params": upstream["method"]["params"],
                      "record": upstream_path.relative_to(split_dir(out, manifest["dataset_id"], condition, split))
                      .as_posix(), "record_sha256": sha256_file(upstream_path), "images_sha256": restored.sha256},
-        "inputs": {"noise": noise, "kernel": kernel},
+        "inputs": {"noise": run["noise"], "kernel": run["kernel"]},
+        "execution": _execution(run, restored.computed),
         "fit": fitted,
         "metrics": {"angular_error": pose_summary(table.angular_error),
                     "rotation_mse": summarize(table.rotation_mse),
@@ -217,6 +221,19 @@ def _evaluate_pose(method, dataset, split, condition, params, out, batch_size, p
     })
     write_record(path, record)
     return EvaluateResult(record, path, samples_path)
+
+
+def _execution(run: dict, computed: bool) -> dict:
+    """Where the recovery ran: this process, a LocalCluster, or a scheduler (or read from
+    the store, when it was computed before)."""
+    if not computed:
+        where = "store"
+    elif run["scheduler"]:
+        where = "scheduler"
+    else:
+        where = "process" if run["workers"] == 1 else "local-cluster"
+    return {"recovery_ran_in": where, "workers": run["workers"] if where == "local-cluster" else None,
+            "batch_size": run["batch_size"]}
 
 
 def _warn_on_training_split(instance, manifest: dict, condition: str, split: str, fitted: bool = False) -> None:

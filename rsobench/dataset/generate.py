@@ -4,9 +4,10 @@ The files of a dataset and how to read them are in :mod:`rsobench.dataset.layout
 manifest, written last, holds the spec and its hash, versions, the camera and geometry,
 the conditions, counts, duplicate-rotation statistics and the sha256 of every file.
 
-Stages run in order: geometry, renders (reused from a finished dataset under the same
-``out`` whose renders have the same ``render_sha256``, else rendered), PSFs (built once per
-star-field setting and cached under ``<out>/.cache``), degradation. Re-running resumes:
+Stages run in order: geometry, renders reused from a finished dataset under the same
+``out`` whose renders have the same ``render_sha256``, PSFs (built once per star-field
+setting and cached under ``<out>/.cache``), the other renders (each new frame degraded by
+its render worker beside the next render), degradation of the frames not yet degraded. Re-running resumes:
 files that exist are not made again. A spec with another hash never writes into an
 existing folder.
 """
@@ -250,23 +251,25 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     done_before = len(samples) - len(todo)
     psf_info = {c.name: ensure_psf(spec, c, folder, Path(out), progress) for c in spec.conditions}
     size = chunk_size or max(1, min(16, math.ceil(len(samples) / (20 * workers))))
+    jobs = {c.name: DegradeJob(str(folder), c.name, c.sensor, spec.seed, spec.resolution[::-1])
+            for c in spec.conditions}
     with dask_client(workers, scheduler) as client:
         if todo:
-            infos = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
+            infos = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder), tuple(jobs.values()),
                                description=f"render {spec.dataset_id}", unit="frame",
                                total=len(samples), initial=done_before, progress=progress)
             model = infos[0]
         else:
             model = client.submit(scene_info, config, pure=False).result()
         add_noise_sigma(table, spec, folder)
-        for condition in spec.conditions:
+        for condition in spec.conditions:     # what the renders did not degrade (reused or older renders)
             ids = table.sample_id[table.condition == condition.name].tolist()
             pending = [i for i in ids if not (folder / degraded_relpath(condition.name, i)).exists()]
             if pending:
-                job = DegradeJob(str(folder), condition.name, condition.sensor, spec.seed, spec.resolution[::-1])
-                run_chunks(client, degrade_chunk, chunked(pending, 4 * size), job,
+                run_chunks(client, degrade_chunk, chunked(pending, 4 * size), jobs[condition.name],
                            description=f"degrade {condition.name}", unit="image",
                            total=len(ids), initial=len(ids) - len(pending), progress=progress)
+    _remove_partial_files(folder)         # what a worker lost mid-run was writing
 
     hashes = {p: sha256_file(folder / p) for p in (*samples.clean_path, *table.degraded_path)}
     table["clean_sha256"] = table.clean_path.map(hashes)

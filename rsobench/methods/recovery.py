@@ -7,6 +7,7 @@ solvers are in :mod:`rsobench.methods.deconvolution`.
 from __future__ import annotations
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..errors import SpecError, check_number
 from ..sim.blur import BlurOperator
@@ -32,7 +33,10 @@ class KrylovTikhonov:
 
     The sky background is estimated as each frame's median (most of a frame is sky) and
     subtracted first: the clean target has a black sky, and the zero-boundary blur model
-    cannot fit a constant pedestal at the frame edges.
+    cannot fit a constant pedestal at the frame edges. The solver's BLAS runs on one
+    thread: a multi-threaded dot product sums in another order, and the results would
+    depend (at 1e-14) on the process's thread count, which differs between a dask worker
+    and the calling process. The FFTs dominate the time; measured no slower.
 
     Parameters
     ----------
@@ -70,8 +74,9 @@ class KrylovTikhonov:
         images = np.asarray(images, dtype=np.float64)
         sky = np.median(images, axis=(-2, -1), keepdims=True)
         operator = BlurOperator(psf, images.shape[-2:], dtype=np.dtype(self.params["fft_precision"]).type)
-        restored, info = solver(images - sky, psf, noise_sigma, iterations=self.params["iterations"],
-                                eta=self.params["eta"], operator=operator)
+        with threadpool_limits(1, user_api="blas"):
+            restored, info = solver(images - sky, psf, noise_sigma, iterations=self.params["iterations"],
+                                    eta=self.params["eta"], operator=operator)
         per_image = {
             "regularization": np.atleast_1d(info.regularization),
             "residual_norm": np.atleast_1d(info.residual_norm),

@@ -13,7 +13,11 @@ parameters, checkpoint hash, noise mode, kernel), computing and storing them whe
     resolved parameters and class.
 
 ``key12`` is the first 12 hex digits of the key's sha256, so entries of different keys
-never overwrite each other. What a method receives carries no ground truth: the noise
+never overwrite each other. While an entry is computed, each finished batch waits in
+``partial-b<batch size>/batch-<start>.npz``, so an interrupted run resumes from the last
+whole batch; the batches run in this process or as chunks on dask.distributed workers
+(``workers``, ``scheduler``), with the same results either way (each image's restoration
+depends only on its batch, and the batches are the same). What a method receives carries no ground truth: the noise
 figure is estimated from the degraded frame and the sensor model
 (:func:`rsobench.sim.degrade.estimate_noise_sigma`) unless ``noise = "oracle"``, and the
 kernel is the condition's ePSF unless ``kernel = "effective"`` (the ePSF with the halo
@@ -22,7 +26,10 @@ that the degradation added, an oracle).
 
 from __future__ import annotations
 
+import functools
 import json
+import math
+import shutil
 import time
 import warnings
 from dataclasses import dataclass
@@ -33,7 +40,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from ..errors import SpecError
-from ..files import canonical_sha256, sha256_file, write_json, write_npy, write_parquet
+from ..files import canonical_sha256, sha256_file, write_json, write_npy, write_npz, write_parquet
 from ..dataset.layout import SPLITS, condition_sensor, load_images, load_index, load_kernel, load_manifest
 from .base import restore_output
 from .registry import BUILTIN, baseline_params, get_method, method_class
@@ -43,6 +50,7 @@ KERNELS = ("epsf", "effective")
 STORE_DIR = "restored"
 ENTRY_FILE = "entry.json"
 STORE_SCHEMA_VERSION = 1
+PARTIAL_DIR = "partial"       # finished batches of an entry being computed
 
 
 @dataclass(frozen=True)
@@ -120,7 +128,8 @@ def split_rows(folder: Path, condition: str | None, split: str) -> tuple[dict, s
 
 def restored_images(dataset: str | Path, method: str = "none", split: str = "test", condition: str | None = None,
                     params: dict | None = None, results: str | Path = "results", noise: str = "estimated",
-                    kernel: str = "epsf", batch_size: int = 8, progress: bool = True) -> Restored:
+                    kernel: str = "epsf", batch_size: int = 8, progress: bool = True, workers: int = 1,
+                    scheduler: str | None = None) -> Restored:
     """The restored images of a split: read from the store, or computed and stored.
 
     Parameters
@@ -143,8 +152,16 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
         The deconvolution kernel: the condition's ePSF, or the ePSF with the halo.
     batch_size : int
         Images per ``restore`` call.
+    workers : int
+        1: restore in this process; more: on a dask LocalCluster of that many worker
+        processes (:mod:`rsobench.dataset.cluster`).
+    scheduler : str, optional
+        Address of a running dask scheduler to restore on instead (its workers must see
+        ``dataset`` and ``results`` at the same paths).
     """
     check_run_options(split, noise, kernel, batch_size)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise SpecError("--workers", workers, "an integer of at least 1")
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
     params = dict(params or {})
@@ -165,42 +182,10 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
     if found is not None:
         return found
 
-    psf = deconvolution_kernel(folder, manifest, condition, kernel)
-    sensor = condition_sensor(manifest, condition)
-    from ..sim.degrade import estimate_noise_sigma
-
-    height, width = manifest["camera"]["height"], manifest["camera"]["width"]
-    images = np.full((len(rows), height, width), np.nan, dtype=np.float32)
-    per_sample: list[dict] = []
-    bar = tqdm(total=len(rows), desc=f"{label} on {manifest['dataset_id']} {condition}/{split}", unit="image",
-               disable=not progress, dynamic_ncols=True)
-    try:
-        for start in range(0, len(rows), batch_size):
-            batch = rows.iloc[start:start + batch_size]
-            degraded = load_images(folder, batch.degraded_path).astype(np.float64)
-            sigma = (batch.noise_sigma_true.to_numpy() if noise == "oracle"
-                     else estimate_noise_sigma(degraded, sensor))
-            t0 = time.perf_counter()
-            with warnings.catch_warnings():
-                from .deconvolution import DiscrepancyWarning
-
-                # recorded per image (discrepancy_met); every other warning is shown
-                warnings.simplefilter("ignore", DiscrepancyWarning)
-                output = instance.restore(degraded, psf, sigma)
-            elapsed = time.perf_counter() - t0
-            restored, info = restore_output(output, degraded.shape)
-            for k, row in enumerate(batch.itertuples()):
-                failure = _failure(restored, k, degraded.shape)
-                if failure is None:
-                    images[start + k] = restored[k]
-                result = {"sample_id": int(row.sample_id), "failed": failure is not None,
-                          "failure": failure or "", "noise_sigma_input": float(sigma[k]),
-                          "seconds": elapsed / len(batch)}
-                result.update({name: _cell(values[k]) for name, values in info.items()})
-                per_sample.append(result)
-            bar.update(len(batch))
-    finally:
-        bar.close()
+    job = RestoreJob(str(folder), condition, split, method, json.dumps(resolved, sort_keys=True), noise, kernel,
+                     batch_size, str(entry_dir / f"{PARTIAL_DIR}-b{batch_size}"))
+    images, per_sample = _restore_split(job, instance, len(rows), workers, scheduler,
+                                        f"{label} on {manifest['dataset_id']} {condition}/{split}", progress)
     samples = pd.DataFrame(per_sample)
     entry_dir.mkdir(parents=True, exist_ok=True)
     write_npy(entry_dir / "images.npy", images)
@@ -214,7 +199,117 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
         "seconds_per_image": float(samples.seconds.mean()),
     }
     write_json(entry_dir / ENTRY_FILE, entry)
+    shutil.rmtree(job.partial_dir, ignore_errors=True)
     return Restored(images, samples, entry, entry_dir, computed=True, method=instance)
+
+
+@dataclass(frozen=True)
+class RestoreJob:
+    """What a process needs to restore batches of one split: in this process or on a dask
+    worker, which makes the method from its name and resolved parameters."""
+
+    folder: str
+    condition: str
+    split: str
+    method: str
+    params_json: str            # the resolved parameters, canonical JSON (hashable)
+    noise: str
+    kernel: str
+    batch_size: int
+    partial_dir: str            # where finished batches wait until the entry is written
+
+
+def _restore_split(job: RestoreJob, instance, n_images: int, workers: int, scheduler: str | None,
+                   description: str, progress: bool) -> tuple[np.ndarray, list[dict]]:
+    """Restore every batch of a split (each written to ``job.partial_dir`` when done, so
+    an interrupted run resumes), then gather them in index order."""
+    partial = Path(job.partial_dir)
+    partial.mkdir(parents=True, exist_ok=True)
+    for tmp in partial.glob("*.tmp"):          # a batch a killed process was writing
+        tmp.unlink(missing_ok=True)
+    starts = list(range(0, n_images, job.batch_size))
+    todo = [s for s in starts if not _batch_path(job, s).is_file()]
+    done = n_images - sum(min(job.batch_size, n_images - s) for s in todo)
+    if todo and workers == 1 and not scheduler:
+        bar = tqdm(total=n_images, initial=done, desc=description, unit="image", disable=not progress,
+                   dynamic_ncols=True)
+        try:
+            for start in todo:
+                bar.update(restore_batches([start], job, instance)[0])
+        finally:
+            bar.close()
+    elif todo:
+        from ..dataset.cluster import chunked, dask_client, run_chunks
+
+        with dask_client(workers, scheduler) as client:
+            slots = max(1, sum(client.nthreads().values()))       # threads of the workers now connected
+            per_chunk = max(1, math.ceil(len(todo) / (4 * slots)))
+            run_chunks(client, restore_batches, chunked(todo, per_chunk), job, description=description,
+                       unit="image", total=n_images, initial=done, progress=progress)
+    images, per_sample = [], []
+    for start in starts:
+        with np.load(_batch_path(job, start)) as batch:
+            images.append(batch["images"])
+            per_sample.extend(json.loads(str(batch["samples"])))
+    return np.concatenate(images), per_sample
+
+
+def _batch_path(job: RestoreJob, start: int) -> Path:
+    return Path(job.partial_dir) / f"batch-{start:06d}.npz"
+
+
+def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[int, None]:
+    """Restore the batches of a split that begin at ``starts`` (index positions), skipping
+    those already written; each is written as ``batch-<start>.npz`` (images, NaN where
+    failed, and the per-image records as JSON). The work unit of :func:`_restore_split`.
+
+    Returns
+    -------
+    (n_images, None) : tuple
+        How many images the batches cover (for :func:`rsobench.dataset.cluster.run_chunks`).
+    """
+    from ..sim.degrade import estimate_noise_sigma
+    from .deconvolution import DiscrepancyWarning
+
+    folder = Path(job.folder)
+    manifest, condition, rows = split_rows(folder, job.condition, job.split)
+    instance = instance or _worker_method(job.method, job.params_json)
+    psf = deconvolution_kernel(folder, manifest, condition, job.kernel)
+    sensor = condition_sensor(manifest, condition)
+    covered = 0
+    for start in starts:
+        batch = rows.iloc[start:start + job.batch_size]
+        covered += len(batch)
+        if _batch_path(job, start).is_file():
+            continue
+        degraded = load_images(folder, batch.degraded_path).astype(np.float64)
+        sigma = (batch.noise_sigma_true.to_numpy() if job.noise == "oracle"
+                 else estimate_noise_sigma(degraded, sensor))
+        t0 = time.perf_counter()
+        with warnings.catch_warnings():
+            # recorded per image (discrepancy_met); every other warning is shown
+            warnings.simplefilter("ignore", DiscrepancyWarning)
+            output = instance.restore(degraded, psf, sigma)
+        elapsed = time.perf_counter() - t0
+        restored, info = restore_output(output, degraded.shape)
+        images = np.full(degraded.shape, np.nan, dtype=np.float32)
+        records = []
+        for k, row in enumerate(batch.itertuples()):
+            failure = _failure(restored, k, degraded.shape)
+            if failure is None:
+                images[k] = restored[k]
+            record = {"sample_id": int(row.sample_id), "failed": failure is not None, "failure": failure or "",
+                      "noise_sigma_input": float(sigma[k]), "seconds": elapsed / len(batch)}
+            record.update({name: _cell(values[k]) for name, values in info.items()})
+            records.append(record)
+        write_npz(_batch_path(job, start), images=images, samples=np.array(json.dumps(records)))
+    return covered, None
+
+
+@functools.lru_cache(maxsize=2)
+def _worker_method(method: str, params_json: str):
+    """A worker process's instance of a method (made once per process and parameters)."""
+    return get_method(method, task="recovery", **json.loads(params_json))
 
 
 def _read_entry(entry_dir: Path, key_sha: str, instance) -> Restored | None:

@@ -260,3 +260,46 @@ def test_cli_evaluate_and_errors(tiny_dataset, tmp_path):
     assert board.returncode == 0 and "| none |" in board.stdout and "| random | none |" in board.stdout
     empty = run("leaderboard", "--results", str(tmp_path / "nothing"), "--out", str(tmp_path / "b"))
     assert empty.returncode == 2 and "--results" in empty.stderr
+
+
+def test_evaluate_on_a_local_cluster_gives_the_in_process_results(tiny_dataset, tmp_path):
+    here = evaluate("gk-tikhonov", tiny_dataset, split="test", out=tmp_path / "here", batch_size=3, progress=False)
+    there = evaluate("gk-tikhonov", tiny_dataset, split="test", out=tmp_path / "there", batch_size=3, workers=2,
+                     progress=False)
+    assert here.record["execution"]["recovery_ran_in"] == "process"
+    assert there.record["execution"] == {"recovery_ran_in": "local-cluster", "workers": 2, "batch_size": 3}
+    assert here.record["restored"]["images_sha256"] == there.record["restored"]["images_sha256"]
+    timing = ["seconds"]           # the only column that depends on the run
+    pd.testing.assert_frame_equal(pd.read_parquet(here.samples_path).drop(columns=timing),
+                                  pd.read_parquet(there.samples_path).drop(columns=timing))
+    assert not list(tmp_path.rglob("partial-*"))        # finished batches are gathered, then removed
+
+
+class InterruptedAfterTwoBatches:
+    """A user's recovery method that stops the run (Ctrl-C) at its third batch, once."""
+
+    task = "recovery"
+    calls = 0
+
+    def __init__(self):
+        self.params = {}
+
+    def restore(self, images, psf, noise_sigma):
+        type(self).calls += 1
+        if type(self).calls == 3:
+            raise KeyboardInterrupt
+        return np.asarray(images) * 0.5
+
+
+def test_interrupted_restore_resumes_from_its_finished_batches(tiny_dataset, tmp_path):
+    name = "test_evaluate:InterruptedAfterTwoBatches"
+    with pytest.raises(KeyboardInterrupt):
+        restored_images(tiny_dataset, name, "test", results=tmp_path, batch_size=2, progress=False)
+    partial = list(tmp_path.rglob("partial-b2/batch-*.npz"))
+    assert len(partial) == 2 and not list(tmp_path.rglob("entry.json"))
+    resumed = restored_images(tiny_dataset, name, "test", results=tmp_path, batch_size=2, progress=False)
+    assert InterruptedAfterTwoBatches.calls == 3 + 2       # the 2 batches left of 4, not all 4 again
+    degraded = np.stack([read_exr(tiny_dataset / p) for p in load_index(tiny_dataset, "nominal")
+                         .query("split == 'test'").degraded_path])
+    np.testing.assert_array_equal(resumed.images, (degraded * 0.5).astype(np.float32))
+    assert not list(tmp_path.rglob("partial-*"))

@@ -148,7 +148,8 @@ def _evaluate(args) -> int:
     result = evaluate(args.method, args.dataset, split=args.split, condition=args.condition,
                       params=params, out=args.out, batch_size=args.batch_size,
                       progress=not args.no_progress, recovery=args.recovery,
-                      recovery_params=recovery_params(args), noise=args.noise, kernel=args.kernel)
+                      recovery_params=recovery_params(args), noise=args.noise, kernel=args.kernel,
+                      workers=args.workers, scheduler=args.scheduler)
     r = result.record
     m = r["metrics"]
     where = f"on {r['dataset']['dataset_id']} ({r['condition']}, {r['split']}, {r['samples']} images"
@@ -182,6 +183,68 @@ def _train(args) -> int:
           f"{result.best_epoch}")
     print(f"checkpoints: {result.best} (best), {result.last} (last); log: {result.log}")
     return 0
+
+
+def readout_options(args):
+    """The sensor options of ``restore`` and ``pose`` (see :func:`add_frame_options`)."""
+    from .frames import ReadoutOptions
+
+    return ReadoutOptions(gain=args.gain, read_noise=args.read_noise, saturate=args.saturate, exptime=args.exptime,
+                          bias=args.bias, sky_e=args.sky_e)
+
+
+def _restore(args) -> int:
+    from .apply import restore_frames
+
+    params = parse_params(args.param)
+    if args.checkpoint:
+        params["checkpoint"] = args.checkpoint
+    for done in restore_frames(args.frames, args.method, params, args.psf, args.out, roi=args.roi,
+                               crop_size=args.crop_size, options=readout_options(args)):
+        r = done.restoration
+        met = r.info.get("discrepancy_met")
+        note = "; discrepancy principle not met" if met is False else ""
+        print(f"{r.frame.path.name}: ROI {r.roi} ({r.roi.mode}), noise sigma {r.noise_sigma:.3e}{note} -> "
+              f"{done.fits}, {done.png}")
+    return 0
+
+
+def _pose(args) -> int:
+    from .apply import pose_frames
+
+    params = parse_params(args.param)
+    if args.checkpoint:
+        params["checkpoint"] = args.checkpoint
+    result = pose_frames(args.frames, args.method, params, args.psf, args.out, recovery=args.recovery,
+                         recovery_params=recovery_params(args), roi=args.roi, crop_size=args.crop_size,
+                         options=readout_options(args))
+    for row in result["frames"]:
+        matrix = "; ".join(" ".join(f"{v:+.6f}" for v in line) for line in row["R"])
+        print(f"{Path(row['file']).name}: R = [{matrix}]  q = ({', '.join(f'{v:+.6f}' for v in row['q'])})  "
+              f"euler xyz = ({', '.join(f'{v:+.6f}' for v in row['euler'])}) rad  (ROI {row['ROI_X']},"
+              f"{row['ROI_Y']},{row['ROI_W']},{row['ROI_H']} {row['ROIMODE']})")
+    transfer = " (a transfer: trained on another recovery variant)" if result["transfer"] else ""
+    print(f"{result['method']['label']} after {result['recovery']['label']}{transfer} -> {args.out}")
+    return 0
+
+
+def add_frame_options(parser: argparse.ArgumentParser) -> None:
+    """The frames, PSF, region of interest and sensor options of ``restore`` and ``pose``."""
+    parser.add_argument("frames", nargs="+", metavar="FRAME", help="FITS frames, or 8/16-bit greyscale PNG or TIFF")
+    parser.add_argument("--psf", required=True, help="ePSF kernel FITS of the frames' night (rsobench psf build)")
+    parser.add_argument("--roi", default="auto",
+                        help="auto (a window on the brightest extended source: a learned method's training frame "
+                             "size or --crop-size; else the whole frame), full, or x,y,w,h (0-based column, row)")
+    parser.add_argument("--crop-size", default=None, metavar="WxH", help="size of the auto window, e.g. 240x135")
+    parser.add_argument("--gain", type=float, default=None, help="e/ADU where the header has no GAIN")
+    parser.add_argument("--read-noise", type=float, default=None, help="electrons where the header has no RDNOISE")
+    parser.add_argument("--saturate", type=float, default=None,
+                        help="ADU of 1.0 (full scale) where the header has no SATURATE (PNG/TIFF: 255 or 65535)")
+    parser.add_argument("--exptime", type=float, default=None, help="seconds where the header has no EXPTIME "
+                                                                    "(recorded only)")
+    parser.add_argument("--bias", type=float, default=None, help="ADU to subtract (default 0: bias removed)")
+    parser.add_argument("--sky-e", type=float, default=None,
+                        help="sky level, electrons per pixel (default: measured on the region of interest)")
 
 
 def _leaderboard(args) -> int:
@@ -233,6 +296,18 @@ def _info(args) -> int:
     from .dataset.verify import dataset_card
 
     print(dataset_card(args.path))
+    return 0
+
+
+def _export(args) -> int:
+    from .dataset.export import export
+
+    result = export(args.path, args.format, args.out, images=args.images, condition=args.condition,
+                    bit_depth=args.bit_depth, progress=not args.no_progress)
+    counts = ", ".join(f"{split} {n}" for split, n in result.counts.items())
+    print(f"{result.format} export ({result.label}, {result.bit_depth}-bit PNG; {counts}): {result.folder}")
+    if result.clipped_pixels:
+        print(f"  {result.clipped_pixels} pixels above 1.0 (full scale) were clipped in the PNGs")
     return 0
 
 
@@ -306,6 +381,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="deconvolution kernel: the condition's ePSF, or the ePSF with the halo (an oracle)")
     ev.add_argument("--out", default="results", help="results folder (records and the restored-image store)")
     ev.add_argument("--batch-size", type=int, default=8, help="images per restore call")
+    ev.add_argument("--workers", type=int, default=1,
+                    help="1: recover in this process; more: on a dask LocalCluster of that many worker processes "
+                         "(same per-sample results)")
+    ev.add_argument("--scheduler", default=None,
+                    help="address of an existing dask scheduler (tcp://host:port) to recover on; its workers "
+                         "must see the dataset and --out at the same paths")
     ev.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     ev.set_defaults(run=_evaluate)
 
@@ -330,6 +411,32 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     tr.set_defaults(run=_train)
 
+    rs = sub.add_parser("restore", formatter_class=fmt, help="restore your own frames with a recovery method",
+                        description="Put FITS, PNG or TIFF frames on the photometric scale (1.0 = SATURATE), "
+                                    "estimate their noise, restore a region of interest with a recovery method "
+                                    "and the ePSF, and write OUT/<frame file name>.<label>.fits (with "
+                                    "provenance) and .png (input | restored).")
+    add_frame_options(rs)
+    rs.add_argument("--method", required=True, help="a recovery method (rsobench list methods) or module:Class")
+    rs.add_argument("--checkpoint", default=None, help="learned methods: a checkpoint of rsobench train")
+    rs.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="method parameter over the baseline's defaults (repeatable)")
+    rs.add_argument("--out", required=True, help="output folder")
+    rs.set_defaults(run=_restore)
+
+    po = sub.add_parser("pose", formatter_class=fmt, help="estimate the rotation of the object in your own frames",
+                        description="Restore each frame with --recovery (as restore does), predict the rotation "
+                                    "with a pose method, print and write R (body to camera, row-major), q (qw, qx, "
+                                    "qy, qz, qw >= 0) and the dataset's Euler angles per frame as JSON.")
+    add_frame_options(po)
+    po.add_argument("--method", default="resnet18-svd", help="a pose method that needs no training images")
+    po.add_argument("--checkpoint", default=None, help="learned methods: a checkpoint of rsobench train")
+    po.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                    help="pose method parameter (repeatable)")
+    add_recovery_options(po, "see")
+    po.add_argument("--out", required=True, help="JSON file to write")
+    po.set_defaults(run=_pose)
+
     lb = sub.add_parser("leaderboard", formatter_class=fmt, help="tables and plots from evaluation records",
                         description="Write Markdown, CSV and LaTeX tables, box plots and best/worst "
                                     "examples from the records under --results.")
@@ -344,6 +451,18 @@ def build_parser() -> argparse.ArgumentParser:
     pre.add_argument("--count", type=int, default=8, help="number of samples")
     pre.add_argument("--split", default=None, choices=["train", "val", "test"], help="only this split")
     pre.set_defaults(run=_preview)
+
+    exp = sub.add_parser("export", formatter_class=fmt, help="export a dataset to the BOP or SPEED+ format",
+                         description="Write a dataset's poses, camera and images (PNG) as BOP (with the mesh in "
+                                     "mm) or SPEED+ into OUT/<dataset>-<format>; re-running rewrites every file.")
+    exp.add_argument("path", help="dataset folder")
+    exp.add_argument("--format", required=True, help="bop or speedplus")
+    exp.add_argument("--out", required=True, help="parent folder of the export (outside the dataset)")
+    exp.add_argument("--images", default="degraded", help="degraded (one condition's) or clean")
+    exp.add_argument("--condition", default=None, help="condition of --images degraded (default: the dataset's first)")
+    exp.add_argument("--bit-depth", type=int, default=None, help="PNG bits, 8 or 16 (default: bop 16, speedplus 8)")
+    exp.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    exp.set_defaults(run=_export)
 
     psf = sub.add_parser("psf", formatter_class=fmt, help="simulate star frames; build an ePSF from star frames")
     psf_sub = psf.add_subparsers(dest="psf_command", required=True, metavar="COMMAND")

@@ -6,8 +6,10 @@ architecture), ``model_state``, ``optimizer_state`` (Adam inside Lookahead, with
 slow weights), ``epoch`` (finished epochs), the early-stopping state (``selection``: the val metric,
 ``best_val``, ``best_epoch``), ``dataset`` (id and spec sha256 of the training data),
 ``condition``, ``split_sizes``, ``input`` (which recovery produced the training inputs,
-and the sha256 of those images), the training ``settings``, ``versions`` (rsobench,
-torch) and ``val_curve`` (one row per epoch: train loss, the val metrics, seconds).
+and the sha256 of those images), ``frame_size`` (height, width of the training frames;
+absent from checkpoints written before it was recorded), the training ``settings``,
+``versions`` (rsobench, torch) and ``val_curve`` (one row per epoch: train loss, the val
+metrics, seconds).
 Pose checkpoints also hold ``backbone_weights`` (where the initial weights came from).
 
 :class:`TrainedMethod` is the base of the benchmark methods that load one.
@@ -102,6 +104,7 @@ class TrainedMethod:
         self.model = model.to(self.device).eval()
         self.batch_size = int(batch_size)
         self.checkpoint_sha256 = sha256_file(checkpoint)
+        self.frame_size = tuple(data["frame_size"]) if "frame_size" in data else None   # (height, width)
         self.training = {k: data.get(k) for k in ("dataset", "condition", "input", "epoch", "best_epoch", "selection",
                                                   "best_val", "settings", "backbone_weights")}
         self.checkpoint_info = {"path": str(checkpoint), "sha256": self.checkpoint_sha256, **self.training}

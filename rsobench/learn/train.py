@@ -229,7 +229,8 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
     A job has ``method``, ``settings``, ``device``, ``model`` (the whole network, initial
     weights), ``trainable`` (the module whose parameters are optimised: the model, or
     only its head on frozen features), ``provenance`` (dataset, condition, split sizes,
-    inputs), ``model_config``, ``train_size``, ``selection`` and ``log_columns`` (the keys
+    inputs), ``manifest`` (of the training dataset: its frame size goes into the
+    checkpoint), ``model_config``, ``train_size``, ``selection`` and ``log_columns`` (the keys
     ``validate`` returns), and the methods ``batches(generator)`` (yields (x, y) on the
     device), ``loss(x, y)`` and ``validate()``.
     """
@@ -294,6 +295,7 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
             else:
                 state["stale_epochs"] += 1
             checkpoint = {**job.provenance, "model_config": job.model_config,
+                          "frame_size": [job.manifest["camera"]["height"], job.manifest["camera"]["width"]],
                           "model_state": {k: v.detach().cpu() for k, v in job.model.state_dict().items()},
                           "optimizer_state": _cpu(optimizer.state_dict()), **state, "selection": job.selection,
                           "settings": asdict(settings),

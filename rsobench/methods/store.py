@@ -300,7 +300,7 @@ def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[
                 images[k] = restored[k]
             record = {"sample_id": int(row.sample_id), "failed": failure is not None, "failure": failure or "",
                       "noise_sigma_input": float(sigma[k]), "seconds": elapsed / len(batch)}
-            record.update({name: _cell(values[k]) for name, values in info.items()})
+            record.update({name: info_value(values[k]) for name, values in info.items()})
             records.append(record)
         write_npz(_batch_path(job, start), images=images, samples=np.array(json.dumps(records)))
     return covered, None
@@ -338,8 +338,8 @@ def _failure(restored: np.ndarray, k: int, shape: tuple[int, ...]) -> str | None
     return f"{bad} non-finite pixels" if bad else None
 
 
-def _cell(value):
-    """A per-image info value as a Parquet cell: a scalar, or a list for a path."""
+def info_value(value):
+    """A per-image info value as a Parquet cell or JSON value: a scalar, or a list for a path."""
     value = np.asarray(value)
     if value.ndim:
         return value.astype(float).tolist()

@@ -159,14 +159,31 @@ def draw_noise_scale(sensor: SensorModel, rng: np.random.Generator) -> float:
     return float(np.exp(rng.uniform(np.log(low), np.log(high)))) if high > low else float(low)
 
 
+def clipped_sky(frame: np.ndarray) -> tuple[float, float]:
+    """The sky level and noise of one frame: median and MAD, then three rounds of
+    3-sigma clipping (most of a frame is sky; the object only adds bright outliers; the
+    std of a Gaussian clipped at 3 sigma is 0.9866 sigma).
+
+    Returns
+    -------
+    centre, spread : float
+        The clipped median and standard deviation, in the frame's units.
+    """
+    values = np.asarray(frame).ravel()
+    centre = np.median(values)
+    spread = 1.4826 * np.median(np.abs(values - centre))
+    for _ in range(3):
+        kept = values[np.abs(values - centre) < 3 * spread] if spread > 0 else values
+        centre, spread = np.median(kept), kept.std() / 0.9866
+    return centre, spread
+
+
 def estimate_noise_sigma(degraded: np.ndarray, sensor: SensorModel) -> np.ndarray:
     """The rms per-pixel noise of degraded frames, as an observer can compute it.
 
     Only the frames and the sensor model (gain, read noise, sky, full well) are used,
     never the clean image or the drawn noise scale: the sky's noise is measured on each
-    frame (median and MAD, then three rounds of 3-sigma clipping, since most of a frame
-    is sky and the object only adds bright outliers; the std of a Gaussian clipped at
-    3 sigma is 0.9866 sigma), the noise scale follows from the sensor model's sky noise,
+    frame (:func:`clipped_sky`), the noise scale follows from the sensor model's sky noise,
     and the frame's mean above the sky gives the shot noise of the signal, as in
     :meth:`SensorModel.noise_sigma`.
 
@@ -187,12 +204,7 @@ def estimate_noise_sigma(degraded: np.ndarray, sensor: SensorModel) -> np.ndarra
     quantisation_e2 = sensor.gain_e_per_adu**2 / 12
     sigmas = np.empty(len(batch))
     for k, frame in enumerate(batch):
-        values = frame.ravel()
-        centre = np.median(values)
-        spread = 1.4826 * np.median(np.abs(values - centre))
-        for _ in range(3):
-            kept = values[np.abs(values - centre) < 3 * spread] if spread > 0 else values
-            centre, spread = np.median(kept), kept.std() / 0.9866
+        _, spread = clipped_sky(frame)
         sky_sigma_e = spread * sensor.full_well_e
         scale = np.sqrt(max(sky_sigma_e**2 - quantisation_e2, 0.0) / sky_var_e) if sky_var_e > 0 else 1.0
         sigmas[k] = sensor.noise_sigma(scale, float(frame.mean()) - sensor.sky_level)

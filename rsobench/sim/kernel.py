@@ -129,7 +129,7 @@ def read_fits_image(path: Path, field: str) -> tuple[np.ndarray, object]:
                     header.update(hdu.header)
                     return np.asarray(hdu.data, dtype=np.float64), header
             shapes = [None if h.data is None else getattr(h.data, "shape", None) for h in hdul]
-    except (OSError, ValueError, TypeError, IndexError) as err:
+    except (OSError, ValueError, TypeError, IndexError, fits.VerifyError) as err:   # VerifyError: a bad card
         raise SpecError(field, str(path), f"{allowed} ({type(err).__name__}: {err})") from None
     raise SpecError(field, str(path), f"{allowed}; its HDUs hold {shapes}")
 

@@ -19,9 +19,6 @@ import pytest
 
 from conftest import DATASETS, REPO
 
-pytest.importorskip("setuptools")
-pytest.importorskip("wheel")
-
 # Run in the installed copy, from a folder outside the checkout.
 _PROBE = """
 import json, sys

@@ -2,8 +2,9 @@
 
 Images are on the photometric scale, so PSNR and SSIM use ``data_range = 1``. The paper's
 PSNR (79.9 dB at a mean MSE of 8.36e-4) matches a peak of 255 applied to [0, 1] images:
-``10 log10(255^2 / 8.36e-4) = 78.9`` dB for the mean MSE, and the mean of per-image PSNRs
-is higher than that (Jensen), whereas the correct ``data_range = 1`` figure for that MSE
+``10 log10(255^2 / 8.36e-4) = 78.9`` dB for the mean MSE, and the paper's figure is a mean
+of per-image PSNRs, never below that (Jensen; 1 dB above it for per-image MSEs spread
+log-normally with sigma 0.68), whereas the correct ``data_range = 1`` figure for that MSE
 is ``10 log10(1 / 8.36e-4) = 30.8`` dB: the paper's PSNRs are ``48.1`` dB too high
 (``20 log10 255``). :func:`paper_psnr` converts.
 

@@ -303,3 +303,68 @@ def test_interrupted_restore_resumes_from_its_finished_batches(tiny_dataset, tmp
                          .query("split == 'test'").degraded_path])
     np.testing.assert_array_equal(resumed.images, (degraded * 0.5).astype(np.float32))
     assert not list(tmp_path.rglob("partial-*"))
+
+
+class Cropped:
+    """A user's recovery method that returns images one row short."""
+
+    def __init__(self):
+        self.params = {}
+
+    def restore(self, images, psf, noise_sigma):
+        return np.asarray(images)[:, 1:]
+
+
+class TwoByTwo:
+    """A user's pose method that returns (N, 2, 2)."""
+
+    task = "pose"
+
+    def __init__(self):
+        self.params = {}
+
+    def predict(self, images):
+        return np.zeros((len(images), 2, 2))
+
+
+def test_methods_that_return_the_wrong_shape_fail_every_image(tiny_dataset, tmp_path):
+    recovery = evaluate("test_evaluate:Cropped", tiny_dataset, split="test", out=tmp_path, progress=False)
+    samples = pd.read_parquet(recovery.samples_path)
+    assert recovery.record["failed"] == 8 and samples.failed.all() and samples.mse.isna().all()
+    assert (samples.failure == "output shape (8, 134, 240), expected (8, 135, 240)").all()
+    assert recovery.record["metrics"]["mse"]["n"] == 0
+    pose = evaluate("test_evaluate:TwoByTwo", tiny_dataset, split="test", out=tmp_path, progress=False)
+    samples = pd.read_parquet(pose.samples_path)
+    assert pose.record["failed"] == 8
+    assert (samples.failure == "predict returned shape (8, 2, 2), expected (8, 3, 3)").all()
+
+
+def test_bad_and_empty_splits(tiny_copy, tmp_path):
+    from rsobench.files import write_parquet
+
+    results = tmp_path / "results"
+    with pytest.raises(SpecError, match="--split = 'holdout': one of train, val, test"):
+        evaluate("none", tiny_copy, split="holdout", out=results, progress=False)
+    index = load_index(tiny_copy)
+    index.loc[index.split == "val", "split"] = "train"
+    write_parquet(tiny_copy / "index.parquet", index)
+    with pytest.raises(SpecError, match="--split = 'val': a split with samples"):
+        evaluate("none", tiny_copy, split="val", out=results, progress=False)
+    assert not results.exists()
+
+
+def test_examples_are_the_best_and_worst_by_footprint_mse(tiny_dataset, tmp_path):
+    result = evaluate("gk-tikhonov", tiny_dataset, split="test", out=tmp_path, progress=False)
+    samples = pd.read_parquet(result.samples_path)
+    examples = np.load(result.record_path.with_name("gk-tikhonov.examples.npz"))
+    best, worst = samples.loc[samples.mse_footprint.idxmin()], samples.loc[samples.mse_footprint.idxmax()]
+    assert list(examples["keys"]) == ["best", "worst"]
+    assert list(examples["sample_ids"]) == [best.sample_id, worst.sample_id]
+    np.testing.assert_array_equal(examples["values"], [best.mse_footprint, worst.mse_footprint])
+    index = load_index(tiny_dataset, "nominal").set_index("sample_id")
+    stored = restored_images(tiny_dataset, "gk-tikhonov", "test", results=tmp_path, progress=False)
+    for k, sample in enumerate(examples["sample_ids"]):
+        np.testing.assert_array_equal(examples["clean"][k], read_exr(tiny_dataset / index.loc[sample].clean_path))
+        np.testing.assert_array_equal(examples["degraded"][k], read_exr(tiny_dataset / index.loc[sample].degraded_path))
+        position = int(np.flatnonzero(stored.samples.sample_id == sample)[0])
+        np.testing.assert_array_equal(examples["restored"][k], stored.images[position])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.ndimage import distance_transform_cdt
 from scipy.spatial.transform import Rotation
 from skimage.metrics import mean_squared_error, peak_signal_noise_ratio, structural_similarity
 
@@ -38,6 +39,9 @@ def test_footprint_scores_are_harsher(pair):
     _, truth = pair
     estimate = gaussian_filter(truth, 1.5)      # a blur: the black sky stays right
     mask = footprint(truth)
+    # independently: every pixel within 3 steps (4-connected) of one brighter than 1e-3
+    expected = distance_transform_cdt(truth <= 1e-3, metric="taxicab") <= 3
+    np.testing.assert_array_equal(mask, expected)
     assert mask[60, 120] and not mask[5, 5]
     row = image_metrics(estimate, truth)
     assert row["mse_footprint"] > row["mse"] and row["ssim_footprint"] < row["ssim"]
@@ -45,9 +49,17 @@ def test_footprint_scores_are_harsher(pair):
 
 
 def test_paper_psnr_relation():
-    # the paper's 79.9 dB at MSE 8.36e-4 is a peak of 255 on [0, 1] images
+    # The paper's MSE 8.36e-4 on [0, 1] images with a peak of 255 gives 78.9 dB for the mean
+    # MSE; the paper reports 79.9 dB, a mean of per-image PSNRs, which is never below the
+    # PSNR of the mean MSE (Jensen) and is 1 dB above it for a log-normal spread of the
+    # per-image MSEs with sigma 0.68 (10 / ln 10 * sigma^2 / 2 = 1.0 dB).
     assert paper_psnr(8.36e-4) == pytest.approx(78.9, abs=0.05)
     assert paper_psnr(8.36e-4) - 10 * np.log10(1 / 8.36e-4) == pytest.approx(20 * np.log10(255))
+    per_image = np.random.default_rng(0).lognormal(0.0, 0.68, 200_000)
+    per_image *= 8.36e-4 / per_image.mean()
+    mean_of_psnrs = np.mean([paper_psnr(m) for m in per_image[:20_000]])
+    assert mean_of_psnrs > paper_psnr(per_image.mean())
+    assert mean_of_psnrs == pytest.approx(79.9, abs=0.1)
 
 
 def test_rotation_metrics_against_scipy():

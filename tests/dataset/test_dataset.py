@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -119,8 +120,11 @@ def test_resume_renders_only_missing_frames(tiny_copy, tiny_spec, tiny_dataset):
 
 
 def test_complete_dataset_is_not_rendered_again(tiny_copy, tiny_spec):
+    before = {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in tiny_copy.rglob("*.exr")}
     result = generate(tiny_spec, out=tiny_copy.parent, workers=1, progress=False)
-    assert result.rendered == 0
+    assert (result.rendered, result.reused) == (0, 32)
+    assert {p: (p.stat().st_mtime_ns, p.read_bytes()) for p in tiny_copy.rglob("*.exr")} == before
+    assert verify(tiny_copy) == []
 
 
 def test_killed_run_leaves_no_broken_file_and_resumes(tiny_dataset, tmp_path):
@@ -128,9 +132,9 @@ def test_killed_run_leaves_no_broken_file_and_resumes(tiny_dataset, tmp_path):
            "--out", str(tmp_path), "--chunk-size", "2", "--no-progress"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     clean = tmp_path / "iss-tiny-1.0.0" / "clean"
-    deadline = time.time() + 120
-    while time.time() < deadline and len(list(clean.glob("*.exr"))) < 6 and proc.poll() is None:
-        time.sleep(0.05)
+    deadline = time.time() + 120            # kill at the first finished frame: mid-run on any machine
+    while time.time() < deadline and not any(clean.glob("*.exr")) and proc.poll() is None:
+        time.sleep(0.005)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     done = list(clean.glob("*.exr"))
@@ -157,8 +161,9 @@ def test_other_spec_never_writes_into_existing_folder(tiny_copy):
 def test_observer_who_never_sees_the_iss():
     data = spec_dict()
     data["observer"]["latitude_deg"] = 89.0
-    with pytest.raises(GeometryError):
+    with pytest.raises(GeometryError, match=r"latitude 89 deg.*the object is never above 10 deg"):
         generate(spec_from_dict(data), out="/nonexistent-never-written", progress=False)
+    assert not Path("/nonexistent-never-written").exists()
 
 
 def test_verify_catches_changed_missing_and_unlisted_files(tiny_copy):
@@ -237,3 +242,62 @@ def test_cli_preview_and_psf_commands(tiny_dataset, tmp_path):
     assert read_psf_kernel(tmp_path / "epsf.fits").shape == (25, 25)
     bad = _cli("psf", "build", str(tmp_path / "p.png"), "--out", str(tmp_path / "x.fits"), "--no-progress")
     assert bad.returncode == 2 and "Traceback" not in bad.stderr and bad.stderr.count("\n") == 1
+
+
+def _swap_group(index):
+    """Sample 0 moved into the rotation group of a sample with another rotation."""
+    other = index.rotation_group[index.sample_id == 1].iloc[0]
+    index.loc[index.sample_id == 0, "rotation_group"] = other
+
+
+def _leak_group(index):
+    """One member of a two-sample rotation group moved to another split."""
+    pair = index[index.group_size == 2].iloc[0]
+    rows = (index.sample_id == pair.sample_id)
+    index.loc[rows, "split"] = next(s for s in ("train", "val", "test") if s != pair.split)
+
+
+def _negate_quaternion(index):
+    index.loc[index.sample_id == 3, ["qw", "qx", "qy", "qz"]] *= -1     # the same rotation, qw < 0
+
+
+@pytest.mark.parametrize("change, problem", [
+    (lambda index: index.__setitem__("qx", index.qx.where(index.sample_id != 2, index.qx + 0.1)),
+     "sample 2: quaternion does not match R"),
+    (_negate_quaternion, "sample 3: quaternion does not match R or has qw < 0"),
+    (_swap_group, "holds different rotations"),
+    (_leak_group, "in several splits of a grouped split"),
+    (_leak_group, "split counts"),
+    (lambda index: index.__setitem__("clean_sha256", index.clean_sha256.where(index.sample_id != 5, "0" * 64)),
+     "index row for clean/000005.exr: sha256 differs from the manifest"),
+])
+def test_each_index_check_fires(tiny_dataset, change, problem):
+    from rsobench.dataset.verify import check_index
+
+    index, manifest = load_index(tiny_dataset), load_manifest(tiny_dataset)
+    assert check_index(index, manifest) == []
+    change(index)
+    problems = check_index(index, manifest)
+    assert any(problem in p for p in problems), problems
+
+
+def test_verify_a_folder_that_is_not_a_dataset(tmp_path):
+    from rsobench.errors import DatasetError
+
+    with pytest.raises(DatasetError, match="is not an rsobench dataset \\(no manifest.json\\)"):
+        verify(tmp_path)
+
+
+def test_info_flags_a_random_split(tiny_dataset, tmp_path):
+    import shutil
+
+    shutil.copytree(tiny_dataset.parent / ".cache", tmp_path / ".cache")
+    shutil.copytree(tiny_dataset, tmp_path / tiny_dataset.name)
+    data = spec_dict()
+    data["name"], data["splits"]["method"] = "iss-tiny-random", "random"
+    result = generate(spec_from_dict(data), out=tmp_path, progress=False)
+    assert (result.rendered, result.reused) == (0, 32)        # the renders are taken from iss-tiny
+    info = _cli("info", str(result.folder))
+    assert info.returncode == 0 and "splits       random" in info.stdout and "[FLAGGED: rotations leak" in info.stdout
+    grouped = _cli("info", str(tiny_dataset))
+    assert "FLAGGED" not in grouped.stdout

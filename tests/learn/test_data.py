@@ -39,3 +39,16 @@ def test_torch_dataset_pairs_and_errors(tiny_dataset):
         RSODataset(tiny_dataset, split="holdout")
     with pytest.raises(SpecError, match="condition = 'cloudy': one of this dataset's conditions"):
         RSODataset(tiny_dataset, condition="cloudy")
+
+
+def test_torch_dataset_all_splits_a_transform_and_a_bad_column(tiny_dataset):
+    every = RSODataset(tiny_dataset, split="all", preload=False)
+    nominal = load_index(tiny_dataset, "nominal")
+    assert len(every) == len(nominal) == 32
+    assert sorted(int(every[i][1]["sample_id"]) for i in range(len(every))) == list(range(32))
+    flipped = RSODataset(tiny_dataset, split="test", transform=lambda image: image.flip(-1) * 2)
+    plain = RSODataset(tiny_dataset, split="test")
+    assert torch.equal(flipped[0][0], plain[0][0].flip(-1) * 2)
+    assert torch.equal(flipped[0][1]["R"], plain[0][1]["R"])          # the transform touches the image only
+    with pytest.raises(SpecError, match="image = 'qw': an image path column of the index: clean_path, degraded_path"):
+        RSODataset(tiny_dataset, image="qw")

@@ -78,3 +78,74 @@ def test_restore_returns_info_instead_of_keeping_state():
     assert plain is not None and none == {}
     with pytest.raises(SpecError, match="restore info\\['x'\\] = 'shape \\(2,\\)': one value per image \\(3\\)"):
         restore_output((images, {"x": np.zeros(2)}), images.shape)
+
+
+def test_method_labels():
+    import hashlib
+    import json
+
+    from rsobench.methods.store import method_label
+
+    defaults = get_method("gk-tikhonov").params
+    assert method_label("gk-tikhonov") == method_label("gk-tikhonov", defaults) == "gk-tikhonov"
+    changed = json.dumps({"iterations": 5}, sort_keys=True, separators=(",", ":"))
+    assert method_label("gk-tikhonov", {**defaults, "iterations": 5}) == \
+        f"gk-tikhonov-{hashlib.sha256(changed.encode()).hexdigest()[:8]}"
+    assert method_label("gk-tikhonov", noise="oracle", kernel="effective") == \
+        "gk-tikhonov-oracle-noise-effective-kernel"
+    assert method_label("unet", {"preset": "cpu"}) == "unet-cpu"
+    assert method_label("unet", {"preset": "cpu", "checkpoint": "/x/best.pt", "device": "cuda",
+                                 "batch_size": 2}) == "unet-cpu"        # where and how, not what
+    assert method_label("unet", {"preset": "paper"}) == "unet-paper"
+    assert method_label("my_module:Mine", {"a": 1}).startswith("my_module-Mine-")
+
+
+def test_a_method_registered_by_an_installed_distribution(tmp_path, tiny_dataset):
+    import json
+    import subprocess
+    import sys
+    import textwrap
+
+    source = tmp_path / "src"
+    (source / "rsobench_quarter").mkdir(parents=True)
+    (source / "rsobench_quarter" / "__init__.py").write_text(textwrap.dedent("""
+        import numpy as np
+
+        class Quarter:
+            task = "recovery"
+
+            def __init__(self, factor=0.25):
+                self.params = {"factor": factor}
+
+            def restore(self, images, psf, noise_sigma):
+                return np.asarray(images) * self.params["factor"]
+    """))
+    (source / "pyproject.toml").write_text(textwrap.dedent("""
+        [build-system]
+        requires = ["setuptools"]
+        build-backend = "setuptools.build_meta"
+
+        [project]
+        name = "rsobench-quarter"
+        version = "0.1"
+
+        [project.entry-points."rsobench.methods"]
+        quarter = "rsobench_quarter:Quarter"
+    """))
+    site = tmp_path / "site"
+    pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--no-build-isolation",
+                          "--no-index", "--target", str(site), str(source)], capture_output=True, text=True,
+                         timeout=300)
+    assert pip.returncode == 0, pip.stderr
+    env = {"PYTHONPATH": str(site), "PATH": "/usr/bin:/bin"}
+    rsobench = [sys.executable, "-m", "rsobench.cli"]
+    listed = subprocess.run([*rsobench, "list", "methods"], capture_output=True, text=True, env=env, timeout=120)
+    assert listed.returncode == 0 and any(line.split()[:2] == ["quarter", "recovery"]
+                                          for line in listed.stdout.splitlines()), listed.stdout
+    run = subprocess.run([*rsobench, "evaluate", "quarter", "--dataset", str(tiny_dataset), "--param", "factor=0.5",
+                          "--out", str(tmp_path / "results"), "--no-progress"],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert run.returncode == 0, run.stderr
+    record = json.loads(next((tmp_path / "results").rglob("recovery/quarter-*.json")).read_text())
+    assert record["method"]["name"] == "quarter" and record["method"]["params"] == {"factor": 0.5}
+    assert record["method"]["class"].startswith("rsobench_quarter")

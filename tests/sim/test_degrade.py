@@ -7,6 +7,8 @@ import copy
 import numpy as np
 import pytest
 from astropy.io import fits
+from scipy.ndimage import distance_transform_edt
+from scipy.signal import fftconvolve
 
 from rsobench.dataset.generate import generate
 from rsobench.dataset.layout import load_index, load_manifest
@@ -25,6 +27,24 @@ def gaussian_kernel(sigma: float, size: int = 25) -> np.ndarray:
     y, x = np.mgrid[:size, :size] - size // 2
     k = np.exp(-(x**2 + y**2) / (2 * sigma**2))
     return k / k.sum()
+
+
+def halo_kernel_by_scipy(psf: np.ndarray, sensor: SensorModel) -> np.ndarray:
+    """``(1 - h) psf + h (psf * moffat)`` written out from the Moffat (1969) profile."""
+    radius = max(psf.shape[0] // 2, int(np.ceil(3 * sensor.halo_fwhm_px)))
+    alpha = sensor.halo_fwhm_px / (2 * np.sqrt(2 ** (1 / sensor.halo_beta) - 1))
+    y, x = np.mgrid[-radius:radius + 1, -radius:radius + 1]
+    moffat = (1 + (x**2 + y**2) / alpha**2) ** -sensor.halo_beta
+    core = np.pad(psf, radius - psf.shape[0] // 2)
+    kernel = (1 - sensor.halo_fraction) * core + sensor.halo_fraction * fftconvolve(core, moffat / moffat.sum(), "same")
+    kernel = np.clip(kernel, 0, None)
+    return kernel / kernel.sum()
+
+
+def test_effective_kernel_against_scipy():
+    sensor = SensorModel(halo_fraction=0.05, halo_fwhm_px=12)
+    psf = gaussian_kernel(1.2)
+    np.testing.assert_allclose(effective_kernel(psf, sensor), halo_kernel_by_scipy(psf, sensor), atol=1e-12)
 
 
 def test_psf_and_halo_conserve_flux():
@@ -107,7 +127,6 @@ def test_dataset_degradation_columns_and_files(tiny_dataset, tiny_spec):
         rows = index[index.condition == condition.name]
         low, high = condition.sensor.noise_scale
         assert rows.noise_scale.between(low, high).all() and rows.noise_scale.nunique() == len(rows)
-        np.testing.assert_allclose(rows.noise_sigma_sky, [condition.sensor.noise_sigma(s) for s in rows.noise_scale])
         assert (rows.noise_sigma_true > rows.noise_sigma_sky).all()
         assert rows.seed_spawn_key.is_unique
         for row in rows.head(4).itertuples():
@@ -118,11 +137,17 @@ def test_dataset_degradation_columns_and_files(tiny_dataset, tiny_spec):
             assert abs(np.median(degraded) - row.sky_level) < 5 * row.noise_sigma_sky
             assert abs((degraded - row.sky_level).sum() / clean.sum() - 1) < 0.05
             # noise_sigma_true * sqrt(H W) is the noise norm: compare with the residual of the
-            # re-blurred clean image (the blur is linear; bloom rarely acts at these levels)
-            kernel = read_psf_kernel(tiny_dataset / f"psf/{condition.name}.fits")
-            blurred = BlurOperator(effective_kernel(kernel, condition.sensor), clean.shape).forward(clean[None])[0]
+            # clean image blurred by the ePSF and halo, both built here with scipy (the blur
+            # is linear; bloom rarely acts at these levels)
+            kernel = halo_kernel_by_scipy(read_psf_kernel(tiny_dataset / f"psf/{condition.name}.fits"),
+                                          condition.sensor)
+            blurred = fftconvolve(clean.astype(np.float64), kernel, mode="same")
             residual = np.linalg.norm(degraded - row.sky_level - blurred)
             assert abs(residual / (row.noise_sigma_true * np.sqrt(clean.size)) - 1) < 0.1
+            # noise_sigma_sky is the spread of the sky far from the object (measured: within 2%)
+            far = distance_transform_edt(blurred < 1e-6) > 10
+            assert far.sum() > 0.3 * far.size
+            assert np.std(degraded[far]) == pytest.approx(row.noise_sigma_sky, rel=0.05)
     kernels = {c: read_psf_kernel(tiny_dataset / f"psf/{c}.fits") for c in ("nominal", "poor-seeing")}
     assert kernel_fwhm_px(kernels["poor-seeing"]) > 1.2 * kernel_fwhm_px(kernels["nominal"])
     assert (tiny_dataset / "psf/nominal.png").is_file()

@@ -34,6 +34,25 @@ def centroid_offset(kernel: np.ndarray) -> tuple[float, float]:
     return cx, cy
 
 
+def half_maximum_diameter(kernel: np.ndarray, step: float = 0.1) -> float:
+    """An independent FWHM: the kernel resampled every ``step`` samples by scipy.ndimage's
+    cubic B-spline interpolation, the area at or above half its maximum, the diameter of
+    the circle of that area."""
+    from scipy.ndimage import map_coordinates
+
+    axes = [np.arange(0, n - 1 + step / 2, step) for n in kernel.shape]
+    fine = map_coordinates(kernel, np.meshgrid(*axes, indexing="ij"), order=3)
+    return float(2 * np.sqrt((fine >= 0.5 * fine.max()).sum() * step**2 / np.pi))
+
+
+def test_fwhm_of_gaussians_against_the_formula():
+    """FWHM = 2 sqrt(2 ln 2) sigma, and the geometric mean of the axes for an ellipse."""
+    y, x = np.mgrid[-20:21, -20:21]
+    for sx, sy in ((1.2, 1.2), (2.0, 2.0), (1.5, 3.0)):
+        kernel = np.exp(-x**2 / (2 * sx**2) - y**2 / (2 * sy**2))
+        assert kernel_fwhm_px(kernel) == pytest.approx(2 * np.sqrt(2 * np.log(2)) * np.sqrt(sx * sy), rel=0.01)
+
+
 @pytest.fixture(scope="module")
 def epsf_case(tmp_path_factory):
     spec = StarFieldSpec(**FAST)
@@ -81,7 +100,7 @@ def test_kernel_properties(epsf_case):
     np.testing.assert_array_equal(check_kernel(kernel), kernel)  # what every blur takes
     check_kernel(truth)
     assert result.epsf.shape == (51, 51) and result.oversampling == 2
-    assert result.fwhm_px == kernel_fwhm_px(kernel)
+    assert result.fwhm_px == pytest.approx(half_maximum_diameter(kernel), rel=0.03)
     assert result.source_sha256 == [hashlib.sha256(p.read_bytes()).hexdigest() for p in frames]
     assert result.stars.shape == (25, 25, 25)
     np.testing.assert_allclose(result.stars.sum(axis=(1, 2)), 1.0, rtol=0.05)

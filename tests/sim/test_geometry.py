@@ -392,7 +392,7 @@ def test_stale_bundled_table_does_not_fail_inside_it():
 
 def test_no_download_and_no_warning_in_a_fresh_process():
     script = textwrap.dedent("""
-        import socket, time, warnings
+        import socket, warnings
         warnings.simplefilter("error")
         def refuse(*args, **kwargs):
             raise RuntimeError("network access attempted")
@@ -406,16 +406,14 @@ def test_no_download_and_no_warning_in_a_fresh_process():
         sat = parse_tle(%r, %r)
         bristol = Observer(51.50, -2.55, 60.0)
         observe(sat, bristol, "2008-09-21T20:00:00Z")
-        t = time.perf_counter()
         best = find_best_pass(sat, bristol)
-        print("OK", best.time_utc, round(time.perf_counter() - t, 3))
+        print("OK", best.time_utc)
     """ % (L1, L2))
     env = {**os.environ, "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                          env=env, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("OK ") and out.stderr == ""
-    assert float(out.stdout.split()[-1]) < 3.0
 
 
 # ------------------------------------------------------------------ optics

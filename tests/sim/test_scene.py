@@ -19,11 +19,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-pytest.importorskip("bpy")
-pytest.importorskip("OpenEXR")
-
-from rsobench.errors import SpecError  # noqa: E402
-from rsobench.sim.scene import (  # noqa: E402
+from rsobench.errors import SpecError
+from rsobench.sim.scene import (
     R_CAM_WORLD,
     SceneConfig,
     SceneRenderer,

@@ -33,9 +33,9 @@ from .errors import SpecError
 from .files import sha256_file, write_json
 from .frames import (Frame, ReadoutOptions, Roi, parse_size, read_frame, region_of_interest, scale_cards,
                      write_restoration, write_side_by_side)
-from .methods.base import method_task, restore_output
+from .methods.base import method_task
 from .methods.registry import get_method, method_class
-from .methods.store import info_value, method_label
+from .methods.store import info_value, method_label, run_restore
 from .sim.degrade import SensorModel, estimate_noise_sigma
 from .sim.kernel import read_psf_kernel
 
@@ -116,18 +116,12 @@ def restore_frame(frame: Frame, method, psf: np.ndarray, roi: str = "auto",
         For a region that is not allowed, or a restoration that is non-finite or not of
         the region's shape.
     """
-    from .methods.deconvolution import DiscrepancyWarning
-
     region = region_of_interest(frame.image, roi, size, psf)
     crop = region.crop(frame.image)
     sensor = frame.readout.sensor(crop)
     degraded = crop.astype(np.float64)[None]
     sigma = estimate_noise_sigma(degraded, sensor)
-    with warnings.catch_warnings():
-        # recorded per image (discrepancy_met in the info), as the store records it
-        warnings.simplefilter("ignore", DiscrepancyWarning)
-        output = method.restore(degraded, psf, sigma)
-    restored, info = restore_output(output, degraded.shape)
+    restored, info = run_restore(method, degraded, psf, sigma)
     where = f"restoration of {frame.path.name}"
     if restored.shape != degraded.shape:
         raise SpecError(where, f"shape {restored.shape}", f"the region's shape {degraded.shape}")

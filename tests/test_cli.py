@@ -13,7 +13,7 @@ import numpy as np
 import rsobench
 from rsobench.dataset.exr import read_exr
 
-from conftest import DATASETS, REPO
+from conftest import REPO
 
 
 def _cli(*args, **kwargs):

@@ -269,7 +269,6 @@ def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[
         How many images the batches cover (for :func:`rsobench.dataset.cluster.run_chunks`).
     """
     from ..sim.degrade import estimate_noise_sigma
-    from .deconvolution import DiscrepancyWarning
 
     folder = Path(job.folder)
     manifest, condition, rows = split_rows(folder, job.condition, job.split)
@@ -286,12 +285,8 @@ def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[
         sigma = (batch.noise_sigma_true.to_numpy() if job.noise == "oracle"
                  else estimate_noise_sigma(degraded, sensor))
         t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            # recorded per image (discrepancy_met); every other warning is shown
-            warnings.simplefilter("ignore", DiscrepancyWarning)
-            output = instance.restore(degraded, psf, sigma)
+        restored, info = run_restore(instance, degraded, psf, sigma)
         elapsed = time.perf_counter() - t0
-        restored, info = restore_output(output, degraded.shape)
         images = np.full(degraded.shape, np.nan, dtype=np.float32)
         records = []
         for k, row in enumerate(batch.itertuples()):
@@ -304,6 +299,18 @@ def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[
             records.append(record)
         write_npz(_batch_path(job, start), images=images, samples=np.array(json.dumps(records)))
     return covered, None
+
+
+def run_restore(instance, degraded: np.ndarray, psf: np.ndarray, noise_sigma: np.ndarray):
+    """``instance.restore`` as the harness calls it: the discrepancy-principle warning
+    silenced (it is recorded per image, ``discrepancy_met``; every other warning shows),
+    the output split into (images, per-image info) by :func:`restore_output`."""
+    from .deconvolution import DiscrepancyWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DiscrepancyWarning)
+        output = instance.restore(degraded, psf, noise_sigma)
+    return restore_output(output, degraded.shape)
 
 
 @functools.lru_cache(maxsize=2)

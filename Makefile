@@ -36,14 +36,17 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
 
+# The pytest-benchmark suite (benchmarks/test_*.py) saves its JSON under .benchmarks/ (git-ignored);
+# then the scripts. Quick run: make bench BENCH_ARGS="--benchmark-min-rounds=1 --benchmark-max-time=0.1";
+# the slow (GPU-sized) cases alone: BENCH_ARGS="-m slow".
+BENCH_ARGS ?=
 bench: $(STAMP)
+	$(BIN)/python -m pytest benchmarks --benchmark-only --benchmark-autosave --benchmark-storage=.benchmarks \
+		--benchmark-columns=median,iqr,min,rounds $(BENCH_ARGS)
 	$(BIN)/python benchmarks/bench_generate.py
-	$(BIN)/python benchmarks/bench_degrade.py
+	$(BIN)/python benchmarks/bench_evaluate.py
 	$(BIN)/python benchmarks/bench_psf.py
-	$(BIN)/python benchmarks/bench_deconvolution.py
 	$(BIN)/python benchmarks/bench_import.py
-	$(BIN)/python benchmarks/bench_unet.py
-	$(BIN)/python benchmarks/bench_pose.py
 
 clean-venv:
 	rm -rf $(VENV)

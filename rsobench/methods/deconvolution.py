@@ -52,7 +52,7 @@ operator's FFTs are float64 by default (the adjoint exact to ~1e-15); passing
 while the recurrences stay float64: 1.3-1.6x faster for Golub-Kahan-Tikhonov, with
 restorations and residuals within ~2e-6 (relative) of the float64 ones. Small batches
 (2-8) are fastest on a CPU, because a batch's bases should stay in cache; see
-``benchmarks/bench_deconvolution.py``. Results are not clipped to [0, 1].
+``benchmarks/test_bench_deconvolution.py``. Results are not clipped to [0, 1].
 
 A measured caveat: on these images (noise sigma ~1e-3, a PSF of 2-3 px FWHM)
 Golub-Kahan-Tikhonov at the paper's 10 iterations cannot yet meet the discrepancy

@@ -215,6 +215,28 @@ class TorchEnv:
             torch.backends.mkldnn.enabled = saved[1]
 
 
+    def time_training_step(self, benchmark, rounds: int, model, settings, loss, onednn: bool) -> None:
+        """Time one optimiser step of ``model`` (Adam inside Lookahead with ``settings``' lr,
+        k and alpha, as ``rsobench train``) on the prepared batch that ``loss(model)`` scores."""
+        import torch
+
+        from rsobench.learn.lookahead import Lookahead
+
+        optimizer = Lookahead(torch.optim.Adam(model.parameters(), lr=settings.lr), k=settings.lookahead_k,
+                              alpha=settings.lookahead_alpha)
+        model.train()
+
+        def step():
+            value = loss(model)
+            optimizer.zero_grad()
+            value.backward()
+            optimizer.step()
+            self.sync()
+
+        with self.mode(onednn, deterministic_algorithms=True):
+            benchmark.pedantic(step, rounds=rounds, warmup_rounds=1)
+
+
 @pytest.fixture(scope="session")
 def torch_env(request) -> TorchEnv:
     from rsobench.learn.train import resolve_device

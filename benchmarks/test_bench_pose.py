@@ -47,30 +47,18 @@ def test_pose_train(benchmark, record_images, slow_rounds, torch_env, backbone, 
     import torch
     from scipy.spatial.transform import Rotation
 
-    from rsobench.learn.lookahead import Lookahead
     from rsobench.learn.resnet import network_input
     from rsobench.learn.rotations import rotation_loss
 
     settings, model = _model(backbone, method, torch_env.device)
-    optimizer = Lookahead(torch.optim.Adam(model.parameters(), lr=settings.lr), k=settings.lookahead_k,
-                          alpha=settings.lookahead_alpha)
     batch = settings.batch_size
     jitter = settings.jitter_px if crop else 0
     offsets = np.random.default_rng(0).integers(-jitter, jitter + 1, (batch, 2)) if jitter else None
     x = network_input(degraded[:batch], crop, offsets=offsets).to(torch_env.device)
     target = torch.from_numpy(Rotation.random(batch, random_state=0).as_matrix().astype(np.float32))
     target = target.to(torch_env.device)
-    model.train()
-
-    def step():
-        loss = rotation_loss(model(x), target, settings.rotation)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        torch_env.sync()
-
-    with torch_env.mode(onednn, deterministic_algorithms=True):
-        benchmark.pedantic(step, rounds=slow_rounds, warmup_rounds=1)
+    torch_env.time_training_step(benchmark, slow_rounds, model, settings,
+                                 lambda net: rotation_loss(net(x), target, settings.rotation), onednn)
     record_images(batch, **_info(backbone, crop, settings), **torch_env.info(onednn, True))
 
 

@@ -37,29 +37,17 @@ def test_unet_train(benchmark, record_images, slow_rounds, torch_env, preset, on
     import numpy as np
     import torch
 
-    from rsobench.learn.lookahead import Lookahead
     from rsobench.learn.recovery import training_batch
     from rsobench.learn.unet import parameter_count
     from rsobench.methods.pose import object_centres
 
     settings, model = _model(preset, torch_env.device)
-    optimizer = Lookahead(torch.optim.Adam(model.parameters(), lr=settings.lr), k=settings.lookahead_k,
-                          alpha=settings.lookahead_alpha)
     index = np.arange(settings.batch_size)
     x, y = training_batch(torch.from_numpy(degraded), torch.from_numpy(clean), object_centres(clean), index,
                           settings, torch.Generator().manual_seed(0))
     x, y = x.to(torch_env.device), y.to(torch_env.device)
-    model.train()
-
-    def step():
-        loss = torch.nn.functional.mse_loss(model(x), y)
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        torch_env.sync()
-
-    with torch_env.mode(onednn, deterministic_algorithms=True):
-        benchmark.pedantic(step, rounds=slow_rounds, warmup_rounds=1)
+    torch_env.time_training_step(benchmark, slow_rounds, model, settings,
+                                 lambda net: torch.nn.functional.mse_loss(net(x), y), onednn)
     record_images(settings.batch_size, preset=preset, input_shape=list(x.shape[-2:]),
                   parameters=parameter_count(model), **torch_env.info(onednn, True))
 

@@ -36,6 +36,7 @@ def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
     scheduler : str, optional
         Address of a running scheduler, e.g. ``"tcp://10.0.0.5:8786"``.
     """
+    import dask
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
@@ -43,13 +44,15 @@ def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
             yield client
         return
     try:
-        cluster = LocalCluster(
-            n_workers=workers,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0",
-            silence_logs=logging.ERROR,
-        )
+        # queue every task on the workers at once: no round trip to the scheduler between chunks
+        with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+            cluster = LocalCluster(
+                n_workers=workers,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":0",
+                silence_logs=logging.ERROR,
+            )
     except RuntimeError as exc:
         raise RsobenchError(
             f"could not start {workers} dask worker process(es) ({exc}); worker processes are spawned and "
@@ -69,11 +72,14 @@ def chunked(items: Sequence, size: int) -> list[list]:
 
 def run_chunks(client, function: Callable, chunks: list[list], *args,
                description: str, unit: str, total: int | None = None,
-               initial: int = 0, progress: bool = True) -> list:
+               initial: int = 0, progress: bool = True, on_result: Callable | None = None) -> list:
     """Run ``function(chunk, *args)`` for every chunk on the cluster, showing progress.
 
     Each call must return ``(n_items_done, result)``. Returns the results in completion
-    order. On KeyboardInterrupt the pending futures are cancelled and it re-raises.
+    order, or what ``on_result(result)`` returns for each as it arrives (so that a large
+    result need not be kept); a finished future is released at once, so its result does
+    not stay in the workers' memory. On KeyboardInterrupt the pending futures are
+    cancelled and it re-raises.
     """
     from dask.distributed import as_completed
 
@@ -83,12 +89,16 @@ def run_chunks(client, function: Callable, chunks: list[list], *args,
     bar = tqdm(total=total, initial=initial, desc=description, unit=unit,
                disable=not progress, dynamic_ncols=True, smoothing=0.1)
     try:
-        for future in as_completed(futures):
+        pending = as_completed(futures)
+        futures = set(futures)
+        for future in pending:
             done, result = future.result()
+            futures.discard(future)
+            future.release()
+            results.append(on_result(result) if on_result is not None else result)
             bar.update(done)
-            results.append(result)
     except BaseException:
-        client.cancel(futures)
+        client.cancel(list(futures))
         raise
     finally:
         bar.close()

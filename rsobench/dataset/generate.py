@@ -6,9 +6,11 @@ the conditions, counts, duplicate-rotation statistics and the sha256 of every fi
 
 Stages run in order: geometry, renders reused from a finished dataset under the same
 ``out`` whose renders have the same ``render_sha256``, PSFs (built once per star-field
-setting and cached under ``<out>/.cache``), the other renders (each new frame degraded by
-its render worker beside the next render), degradation of the frames not yet degraded. Re-running resumes:
-files that exist are not made again. A spec with another hash never writes into an
+setting and cached under ``<out>/.cache``), the other renders (on the workers; each chunk
+written and degraded as it arrives, in this process at low priority:
+:class:`~rsobench.dataset.work.FrameStore`), then degradation on the workers of the frames
+not yet degraded (reused or older renders). Re-running resumes: files that
+exist are not made again. A spec with another hash never writes into an
 existing folder.
 """
 
@@ -42,7 +44,7 @@ from .exr import read_exr
 from .layout import (INDEX_FILE, MANIFEST_FILE, ROTATION_COLUMNS, SPEC_FILE, clean_relpath, degraded_relpath,
                      load_manifest, psf_relpath)
 from .spec import ConditionSpec, DatasetSpec, parse_utc
-from .work import DegradeJob, degrade_chunk, render_chunk, scene_info
+from .work import DegradeJob, FrameStore, degrade_chunk, render_chunk, scene_info
 
 MANIFEST_SCHEMA_VERSION = 2   # 2: noise_sigma_true, psf/<condition>.npy
 CACHE_DIR = ".cache"
@@ -255,10 +257,12 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
             for c in spec.conditions}
     with dask_client(workers, scheduler) as client:
         if todo:
-            infos = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder), tuple(jobs.values()),
-                               description=f"render {spec.dataset_id}", unit="frame",
-                               total=len(samples), initial=done_before, progress=progress)
-            model = infos[0]
+            with FrameStore(folder, tuple(jobs.values())) as store:
+                models = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
+                                    description=f"render {spec.dataset_id}", unit="frame", total=len(samples),
+                                    initial=done_before, progress=progress,
+                                    on_result=lambda result: store.submit(result["frames"]) or result["model"])
+            model = models[0]
         else:
             model = client.submit(scene_info, config, pure=False).result()
         add_noise_sigma(table, spec, folder)

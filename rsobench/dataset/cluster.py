@@ -17,6 +17,17 @@ from tqdm.auto import tqdm
 from ..errors import RsobenchError
 
 
+# The LocalCluster's settings: every task queued on the workers at once (no round trip to
+# the scheduler between chunks), and the workers' glibc left to its dynamic mmap threshold:
+# dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536, which makes every large temporary array
+# an mmap and its page faults; measured here it slowed the Krylov deconvolutions on a
+# worker 1.5x (9.5 s against 6.5 s for 320 images of GK-Tikhonov).
+LOCAL_CLUSTER_CONFIG = {
+    "distributed.scheduler.worker-saturation": float("inf"),
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+}
+
+
 def cpu_count() -> int:
     """Cores this process may use."""
     try:
@@ -43,9 +54,9 @@ def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
         with Client(scheduler) as client:
             yield client
         return
+    environ = {name: os.environ.get(name) for name in dask.config.get("distributed.nanny.pre-spawn-environ")}
     try:
-        # queue every task on the workers at once: no round trip to the scheduler between chunks
-        with dask.config.set({"distributed.scheduler.worker-saturation": float("inf")}):
+        with dask.config.set(LOCAL_CLUSTER_CONFIG):
             cluster = LocalCluster(
                 n_workers=workers,
                 threads_per_worker=1,
@@ -58,11 +69,24 @@ def dask_client(workers: int = 1, scheduler: str | None = None) -> Iterator:
             f"could not start {workers} dask worker process(es) ({exc}); worker processes are spawned and "
             "re-import the main module, so a script must call rsobench under `if __name__ == \"__main__\":`"
         ) from exc
+    finally:
+        _restore_environ(environ)
     try:
         with Client(cluster) as client:
             yield client
     finally:
         cluster.close()
+
+
+def _restore_environ(saved: dict[str, str | None]) -> None:
+    """Undo what dask's nanny wrote into this process's environment before spawning its
+    workers (``OMP_NUM_THREADS=1`` and the like), so that what this process starts or
+    imports later (torch reads ``OMP_NUM_THREADS`` at import) is not limited by it."""
+    for name, value in saved.items():
+        if value is None:
+            os.environ.pop(name, None)
+        else:
+            os.environ[name] = value
 
 
 def chunked(items: Sequence, size: int) -> list[list]:

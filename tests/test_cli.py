@@ -29,8 +29,14 @@ def _one_line_error(run, *words) -> None:
 
 
 def _interrupt_when(args: list[str], ready) -> subprocess.CompletedProcess:
-    """Start the CLI, send Ctrl-C (SIGINT to its process group) once ``ready()`` holds."""
+    """Start the CLI, send Ctrl-C (SIGINT to its process group) once ``ready()`` holds.
+
+    The child gets SIGINT's default disposition back: a job started in the background of a
+    non-interactive shell (as a CI runner may start the tests) inherits SIGINT ignored, and
+    Python then installs no KeyboardInterrupt handler.
+    """
     proc = subprocess.Popen([sys.executable, "-m", "rsobench.cli", *args], cwd=REPO, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while not ready() and proc.poll() is None and time.time() < deadline:

@@ -234,8 +234,7 @@ def _restore_split(job: RestoreJob, instance, n_images: int, workers: int, sched
         bar = tqdm(total=n_images, initial=done, desc=description, unit="image", disable=not progress,
                    dynamic_ncols=True)
         try:
-            for start in todo:
-                bar.update(restore_batches([start], job, instance)[0])
+            restore_batches(todo, job, instance, on_batch=bar.update)
         finally:
             bar.close()
     elif todo:
@@ -258,10 +257,11 @@ def _batch_path(job: RestoreJob, start: int) -> Path:
     return Path(job.partial_dir) / f"batch-{start:06d}.npz"
 
 
-def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[int, None]:
+def restore_batches(starts: list[int], job: RestoreJob, instance=None, on_batch=None) -> tuple[int, None]:
     """Restore the batches of a split that begin at ``starts`` (index positions), skipping
     those already written; each is written as ``batch-<start>.npz`` (images, NaN where
-    failed, and the per-image records as JSON). The work unit of :func:`_restore_split`.
+    failed, and the per-image records as JSON), calling ``on_batch(n_images)`` after each.
+    The work unit of :func:`_restore_split`; the split, kernel and sensor are read once per call.
 
     Returns
     -------
@@ -298,6 +298,8 @@ def restore_batches(starts: list[int], job: RestoreJob, instance=None) -> tuple[
             record.update({name: info_value(values[k]) for name, values in info.items()})
             records.append(record)
         write_npz(_batch_path(job, start), images=images, samples=np.array(json.dumps(records)))
+        if on_batch is not None:
+            on_batch(len(batch))
     return covered, None
 
 

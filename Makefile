@@ -16,22 +16,23 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 DEMO_DATASET := data/iss-small-1.0.0
-RECOVERY := none arnoldi-tikhonov hgmres gk-tikhonov
-LEARNED := unet gk-unet
-POSE_RECOVERY := none gk-tikhonov gk-unet unet
+# make demo: every row with one seed, on a demo budget (the pose table's Epochs column says so)
+DEMO_UNET_EPOCHS ?= 1
+DEMO_POSE_EPOCHS ?= 3
+# make leaderboard: the committed tables, every learned pose row trained with 3 seeds at the presets' budgets
+SEEDS ?= 0 1 2
+
+.PHONY: leaderboard
 
 demo: $(STAMP)
 	$(BIN)/rsobench generate --out data
-	for method in $(RECOVERY); do $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
-	for method in $(LEARNED); do $(BIN)/rsobench train $$method --dataset $(DEMO_DATASET) --out checkpoints --results results \
-		&& $(BIN)/rsobench evaluate $$method --dataset $(DEMO_DATASET) --out results || exit 1; done
-	for recovery in $(POSE_RECOVERY); do \
-		$(BIN)/rsobench train resnet18-svd --recovery $$recovery --dataset $(DEMO_DATASET) --out checkpoints --results results \
-		&& $(BIN)/rsobench evaluate resnet18-svd --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
-		$(BIN)/rsobench evaluate nearest-train --recovery $$recovery --dataset $(DEMO_DATASET) --out results || exit 1; \
-	done
-	$(BIN)/rsobench evaluate random --recovery none --dataset $(DEMO_DATASET) --out results
-	$(BIN)/rsobench leaderboard --results results --out results/leaderboard
+	$(BIN)/python benchmarks/leaderboard_run.py --dataset $(DEMO_DATASET) --results results --checkpoints checkpoints \
+		--board results/leaderboard --seeds 0 --unet-epochs $(DEMO_UNET_EPOCHS) --pose-epochs $(DEMO_POSE_EPOCHS)
+
+leaderboard: $(STAMP)
+	$(BIN)/rsobench generate --out data
+	$(BIN)/python benchmarks/leaderboard_run.py --dataset $(DEMO_DATASET) --results results-published \
+		--checkpoints checkpoints-published --board leaderboard --seeds $(SEEDS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -314,7 +314,8 @@ def _export(args) -> int:
 def add_recovery_options(parser: argparse.ArgumentParser, verb: str) -> None:
     """``--recovery``, ``--recovery-param`` and ``--recovery-checkpoint`` (read by :func:`recovery_params`)."""
     parser.add_argument("--recovery", default="none",
-                        help=f"pose methods: the recovery method whose output they {verb} (none: the degraded images)")
+                        help=f"pose methods: the recovery method whose output they {verb} (none: the degraded images; "
+                             "clean: the clean renders, an oracle that bounds what recovery can give)")
     parser.add_argument("--recovery-param", action="append", default=[], metavar="KEY=VALUE",
                         help="parameter of the --recovery method (repeatable)")
     parser.add_argument("--recovery-checkpoint", default=None,

@@ -10,6 +10,8 @@
   (``recovery``, default ``none``: the degraded images), and is scored against the
   label of record ``R`` (geodesic angular error, rotation-matrix MSE, SPEED+ score). The
   recovery run is evaluated first if its record is missing, and the pose record names it.
+  ``recovery = "clean"`` gives the pose method the clean renders instead (an oracle: the
+  record says ``"oracle": true`` and names no recovery record).
 
 An image whose output is non-finite, of the wrong shape or (pose) not a rotation is a
 failure: ``failed = true`` in its row, no metrics, counted in the record's ``failed``.
@@ -32,7 +34,7 @@ from ..errors import SpecError
 from ..files import sha256_file, write_npz, write_parquet
 from ..methods.base import method_task
 from ..methods.registry import get_method, method_class
-from ..methods.store import check_run_options, method_label, restored_images, split_rows
+from ..methods.store import CLEAN, check_run_options, method_label, restored_images, split_rows
 from .metrics import (angular_error, check_rotations, image_metrics, pose_summary, rotation_mse,
                       speed_orientation_score, summarize)
 from .records import load_record, new_record, record_path, split_dir, write_record
@@ -148,9 +150,17 @@ def _evaluate_pose(method, dataset, split, condition, params, out, recovery, rec
     restored = restored_images(folder, recovery, split, condition, recovery_params, out, **run)
     variant = {"name": recovery, "label": restored.entry["label"]}
     upstream_path = record_path(out, manifest["dataset_id"], condition, split, "recovery", variant["label"])
-    upstream = load_record(upstream_path) if upstream_path.is_file() else None
-    if upstream is None or upstream.get("restored", {}).get("images_sha256") != restored.sha256:
-        upstream = _evaluate_recovery(recovery, folder, split, condition, recovery_params, out, run).record
+    if recovery == CLEAN:
+        upstream_info = {"label": CLEAN, "name": CLEAN, "oracle": True, "params": {}, "record": None,
+                         "record_sha256": None, "images_sha256": restored.sha256}
+    else:
+        upstream = load_record(upstream_path) if upstream_path.is_file() else None
+        if upstream is None or upstream.get("restored", {}).get("images_sha256") != restored.sha256:
+            upstream = _evaluate_recovery(recovery, folder, split, condition, recovery_params, out, run).record
+        upstream_info = {"label": restored.entry["label"], "name": recovery, "oracle": False,
+                         "params": upstream["method"]["params"],
+                         "record": upstream_path.relative_to(split_dir(out, manifest["dataset_id"], condition, split))
+                         .as_posix(), "record_sha256": sha256_file(upstream_path), "images_sha256": restored.sha256}
     resolve = getattr(method_class(method), "resolve_params", None)
     if resolve is not None:
         params = resolve(dict(params), folder, manifest, condition, recovery=variant)
@@ -204,9 +214,8 @@ def _evaluate_pose(method, dataset, split, condition, params, out, recovery, rec
         record["transfer"] = training["dataset"]["spec_sha256"] != manifest["spec_sha256"] or \
             training["condition"] != condition or training["input"]["label"] != variant["label"]
     record.update({
-        "recovery": {"label": restored.entry["label"], "name": recovery, "params": upstream["method"]["params"],
-                     "record": upstream_path.relative_to(split_dir(out, manifest["dataset_id"], condition, split))
-                     .as_posix(), "record_sha256": sha256_file(upstream_path), "images_sha256": restored.sha256},
+        "recovery": upstream_info,
+        "oracle": recovery == CLEAN,
         "inputs": {"noise": run["noise"], "kernel": run["kernel"]},
         "execution": _execution(run, restored.computed),
         "fit": fitted,

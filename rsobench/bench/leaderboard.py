@@ -15,8 +15,19 @@ condition and split, with ``<stem> = <dataset_id>-<condition>-<split>``:
   Table 2 (angular error mean and std) and Table 3 (rotation-matrix MSE mean and std),
   with the model of a learned method (backbone, initialisation, crop, rotation
   representation, and its training input where that differs: a transfer result),
-  median angular error, accuracy within 10 and 30 degrees and failures;
-  ``<stem>-pose-violins.png`` (angular error per recovery variant and pose method);
+  median angular error, accuracy within 10 and 30 degrees and failures. A learned row
+  pools its seeds (records that differ only in seed and epochs): the mean over seeds of
+  each metric, the std over seeds of the mean angular error beside it, the epochs, and
+  the share of the degradation gap closed, ``(none - variant) / (none - clean)``. Only
+  runs of a preset as shipped (no setting changed but the seed) are rows here; a run
+  that changes a setting is labelled by it (``resnet18-svd-cpu [rotation=quat]``) and
+  appears in the ablation tables. The clean-image oracle (``--recovery clean``) is
+  marked and never ranked; ``<stem>-pose-violins.png``: one panel per pose method, one
+  violin per recovery variant (seeds pooled), the oracle last and shaded;
+- ``<stem>-pose-paired.{md,csv}``: for each pose method and recovery variant against
+  ``none`` (and against ``clean``), the paired difference of angular error on the same
+  test images, pooled over seeds, with its bootstrap interval and a verdict
+  (:mod:`rsobench.bench.compare`);
 - ``<stem>-pose-errors.{md,csv}``: per pose record, the share of errors above 150 degrees
   and how many of those are flips about a body axis (:mod:`rsobench.bench.pose_analysis`),
   and ``<stem>-pose-errors.png`` (error CDFs against chance, the axes of the large
@@ -25,9 +36,8 @@ condition and split, with ``<stem> = <dataset_id>-<condition>-<split>``:
 - ``<stem>-pose-ablation.{md,csv}``, where learned records differ only in their rotation
   representation (same method, recovery, training data and other settings): mean and
   median angular error and accuracy within 30 degrees per representation;
-- ``<stem>-pose-seeds.{md,csv}``, where learned records differ only in their seed (and
-  epochs): per group the seeds, the mean and sample std (ddof 1) over seeds of the mean
-  angular error, and each seed's mean.
+- ``<stem>-pose-seeds.{md,csv}``: one row per learned record (each seed of each row),
+  with its budget (epochs, minutes of training).
 """
 
 from __future__ import annotations
@@ -42,10 +52,13 @@ from ..dataset.layout import ROTATION_COLUMNS
 from ..errors import SpecError
 from ..files import atomic_write, copy_file
 from ..figures import STRETCH, new_figure, object_window, save_figure, show_image
+from .compare import error_matrix, paired_difference, shared_images
 from .pose_analysis import PRED_COLUMNS, error_figure, error_summary
 from .records import find_records, load_record, split_dir
 
-RECOVERY_ORDER = ("none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov", "gk-unet", "unet")
+RECOVERY_ORDER = ("none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov", "gk-unet", "unet", "clean")
+ORACLE = "clean"            # the oracle input of pose methods (rsobench.methods.store.CLEAN)
+NOT_VARIANT = ("preset", "checkpoint", "seed")      # record params that do not make another row
 POSE_ORDER = ("random", "nearest-train", "resnet18-svd", "resnet50-svd")
 ROTATION_ORDER = ("svd", "6d", "quat", "euler")
 RECOVERY_COLUMNS = [("mse", "MSE", "{:.3e}"), ("psnr", "PSNR (dB)", "{:.2f}"), ("ssim", "SSIM", "{:.4f}"),
@@ -126,20 +139,131 @@ def model_description(record: dict) -> str:
     return ", ".join(part for part in parts if part)
 
 
-def pose_frame(records: list[dict]) -> pd.DataFrame:
-    """One row per (pose method, recovery variant): Tables 2 and 3 and more."""
-    rows = []
+def is_oracle(record: dict) -> bool:
+    """True for a pose record on the clean renders (the oracle input)."""
+    return bool(record.get("oracle")) or record["recovery"]["label"] == ORACLE
+
+
+def row_label(record: dict) -> str:
+    """A pose row's label: the method (``-<preset>`` for a learned one), then the settings
+    it changed from the preset in brackets, without the seed: ``resnet18-svd-cpu
+    [rotation=quat]``. A control's label is its method label."""
+    if not record.get("checkpoint"):
+        return record["method"]["label"]
+    params = record["method"].get("params", {})
+    changed = {k: v for k, v in params.items() if k not in NOT_VARIANT}
+    base = f"{_family(record)}-{params['preset']}" if params.get("preset") else record["method"]["label"]
+    if not changed:
+        return base
+    return f"{base} [{', '.join(f'{k}={_value(v)}' for k, v in sorted(changed.items()))}]"
+
+
+def _value(value) -> str:
+    if isinstance(value, list):
+        return "[" + ",".join(str(v) for v in value) + "]"
+    return str(value)
+
+
+def _seed(record: dict):
+    return (record.get("checkpoint") or {}).get("settings", {}).get("seed")
+
+
+def pose_groups(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    """Records by (row label, recovery label): a learned row's seeds together (the same
+    method, settings, training data and input), each control on its own, in table order."""
+    groups: dict[tuple[str, str], list[dict]] = {}
     for r in sorted(records, key=_pose_key):
-        angle, matrix = r["metrics"]["angular_error"], r["metrics"]["rotation_mse"]
+        checkpoint = r.get("checkpoint") or {}
+        key = (row_label(r), r["recovery"]["label"])
+        if checkpoint and checkpoint.get("input", {}).get("label") not in (None, r["recovery"]["label"]):
+            key = (f"{key[0]} (trained on {checkpoint['input']['label']})", key[1])      # a transfer result
+        groups.setdefault(key, []).append(r)
+    for key, group in groups.items():
+        group.sort(key=lambda r: (_seed(r) is None, _seed(r) or 0))
+    order = sorted(groups, key=lambda k: (_order(groups[k][0]["method"]["label"], POSE_ORDER),
+                                          is_oracle(groups[k][0]), _order(k[1], RECOVERY_ORDER), k[0]))
+    return {k: groups[k] for k in order}
+
+
+def main_groups(groups: dict) -> dict:
+    """The groups of the main table: controls and learned rows of a preset as shipped
+    (transfer results included: their label says what they were trained on)."""
+    return {k: g for k, g in groups.items() if "[" not in k[0]}
+
+
+def pose_frame(records: list[dict], groups: dict | None = None) -> pd.DataFrame:
+    """One row per (pose method, recovery variant), seeds pooled: Tables 2 and 3 and more."""
+    groups = main_groups(pose_groups(records)) if groups is None else groups
+    rows = []
+    for (label, recovery), group in groups.items():
+        angles = [r["metrics"]["angular_error"] for r in group]
+        matrices = [r["metrics"]["rotation_mse"] for r in group]
+        means = np.array([a.get("mean", np.nan) for a in angles])
+        budget = [(r.get("checkpoint") or {}).get("budget") or {} for r in group]
+        epochs = sorted({b["epochs"] for b in budget if b.get("epochs")})
+        learned = bool(group[0].get("checkpoint"))
         rows.append({
-            "method": r["method"]["label"], "recovery": r["recovery"]["label"], "model": model_description(r),
-            "samples": r["samples"], "failed": r["failed"], "n": angle.get("n", 0),
-            "angular_error": angle.get("mean", np.nan), "angular_error_std": angle.get("std", np.nan),
-            "angular_error_median": angle.get("median", np.nan),
-            "rotation_mse": matrix.get("mean", np.nan), "rotation_mse_std": matrix.get("std", np.nan),
-            "acc_10deg": angle.get("acc_10deg", np.nan), "acc_30deg": angle.get("acc_30deg", np.nan),
-            "ms_per_image": 1e3 * r["seconds_per_image"],
+            "method": label, "recovery": recovery, "oracle": is_oracle(group[0]), "model": model_description(group[0]),
+            "seeds": len(group) if learned else np.nan,
+            "epochs": ", ".join(str(e) for e in epochs) if epochs else ("?" if learned else "-"),
+            "samples": group[0]["samples"], "failed": int(sum(r["failed"] for r in group)),
+            "n": int(sum(a.get("n", 0) for a in angles)),
+            "angular_error": float(np.mean(means)),
+            "angular_error_seed_std": float(np.std(means, ddof=1)) if len(means) > 1 else np.nan,
+            "angular_error_std": float(np.mean([a.get("std", np.nan) for a in angles])),
+            "angular_error_median": float(np.mean([a.get("median", np.nan) for a in angles])),
+            "rotation_mse": float(np.mean([m.get("mean", np.nan) for m in matrices])),
+            "rotation_mse_std": float(np.mean([m.get("std", np.nan) for m in matrices])),
+            "acc_10deg": float(np.mean([a.get("acc_10deg", np.nan) for a in angles])),
+            "acc_30deg": float(np.mean([a.get("acc_30deg", np.nan) for a in angles])),
+            "ms_per_image": 1e3 * float(np.mean([r["seconds_per_image"] for r in group])),
         })
+    frame = pd.DataFrame(rows)
+    if len(frame):
+        frame["gap_closed"] = [_gap_closed(frame, row) for _, row in frame.iterrows()]
+    return frame
+
+
+def _gap_closed(frame: pd.DataFrame, row) -> float:
+    """``(none - variant) / (none - clean)`` of a learned row's mean error (NaN without both)."""
+    if pd.isna(row.seeds) or row.oracle or row.recovery == "none":
+        return np.nan
+    same = frame[frame.method == row.method]
+    none, clean = same[same.recovery == "none"], same[same.oracle]
+    if none.empty or clean.empty or none.angular_error.iloc[0] == clean.angular_error.iloc[0]:
+        return np.nan
+    return float((none.angular_error.iloc[0] - row.angular_error)
+                 / (none.angular_error.iloc[0] - clean.angular_error.iloc[0]))
+
+
+def paired_frame(groups: dict, samples: dict) -> pd.DataFrame:
+    """For each method, each recovery variant against ``none`` and against the oracle:
+    the paired difference of angular error on the shared test images, seeds pooled."""
+    rows = []
+    for (label, recovery), group in groups.items():
+        for reference in ("none", ORACLE):
+            if recovery == reference or (label, reference) not in groups:
+                continue
+            if is_oracle(group[0]) or (recovery == "none" and reference == ORACLE):
+                continue            # the oracle against none is the gap itself: its own row below
+            ref_group = groups[(label, reference)]
+            these, others = [samples[_run(r)] for r in group], [samples[_run(r)] for r in ref_group]
+            ids = shared_images(these, others)
+            if not len(ids):
+                continue
+            diff = paired_difference(error_matrix(these, ids), error_matrix(others, ids))
+            rows.append({"method": label, "recovery": recovery, "reference": reference, "images": diff.images,
+                         "seeds": diff.seeds_variant, "reference_seeds": diff.seeds_reference,
+                         "difference": diff.mean, "low": diff.low, "high": diff.high, "verdict": diff.verdict})
+    for (label, recovery), group in groups.items():       # the gap: clean against none
+        if is_oracle(group[0]) and (label, "none") in groups:
+            these, others = [samples[_run(r)] for r in group], [samples[_run(r)] for r in groups[(label, "none")]]
+            ids = shared_images(these, others)
+            if len(ids):
+                diff = paired_difference(error_matrix(these, ids), error_matrix(others, ids))
+                rows.append({"method": label, "recovery": recovery, "reference": "none", "images": diff.images,
+                             "seeds": diff.seeds_variant, "reference_seeds": diff.seeds_reference,
+                             "difference": diff.mean, "low": diff.low, "high": diff.high, "verdict": diff.verdict})
     return pd.DataFrame(rows)
 
 
@@ -153,16 +277,16 @@ def _family(record: dict) -> str:
     return base or method["label"]
 
 
-def _varied_groups(records: list[dict], varied: str, ignored: tuple[str, ...] = ()) -> list[list[dict]]:
+def _varied_groups(records: list[dict], varied: str) -> list[list[dict]]:
     """Groups of learned records of one method, recovery and training data whose checkpoint
-    settings differ only in ``varied`` (and ``ignored``), holding two values of it or more."""
+    settings differ only in ``varied``, holding two values of it or more."""
     groups: dict[str, list[dict]] = {}
     for r in sorted(records, key=_pose_key):
         checkpoint = r.get("checkpoint") or {}
         settings = checkpoint.get("settings", {})
         if varied not in settings:
             continue
-        rest = {k: v for k, v in settings.items() if k != varied and k not in ignored}
+        rest = {k: v for k, v in settings.items() if k != varied}
         key = json.dumps([_family(r), r["recovery"]["label"], checkpoint.get("dataset"), checkpoint.get("condition"),
                           checkpoint.get("input", {}).get("label"), rest], sort_keys=True, default=str)
         groups.setdefault(key, []).append(r)
@@ -172,7 +296,7 @@ def _varied_groups(records: list[dict], varied: str, ignored: tuple[str, ...] = 
 def pose_error_frame(records: list[dict], samples: dict[tuple[str, str], pd.DataFrame]) -> pd.DataFrame:
     """One row per pose record (``samples`` keyed by method and recovery label): its
     :func:`~rsobench.bench.pose_analysis.error_summary`."""
-    return pd.DataFrame([{"method": r["method"]["label"], "recovery": r["recovery"]["label"],
+    return pd.DataFrame([{"method": row_label(r), "recovery": r["recovery"]["label"], "seed": _seed(r),
                           "model": model_description(r), **error_summary(samples[_run(r)])}
                          for r in sorted(records, key=_pose_key)])
 
@@ -183,26 +307,31 @@ def pose_ablation_frame(records: list[dict]) -> pd.DataFrame:
     for group in _varied_groups(records, "rotation"):
         for r in sorted(group, key=lambda r: _order(r["checkpoint"]["settings"]["rotation"], ROTATION_ORDER)):
             angle = r["metrics"]["angular_error"]
-            rows.append({"family": _family(r), "method": r["method"]["label"], "recovery": r["recovery"]["label"],
-                         "model": model_description(r), "rotation": r["checkpoint"]["settings"]["rotation"],
+            rows.append({"family": _family(r), "method": row_label(r), "recovery": r["recovery"]["label"],
+                         "seed": _seed(r), "model": model_description(r),
+                         "rotation": r["checkpoint"]["settings"]["rotation"],
                          "n": angle.get("n", 0), "angular_error": angle.get("mean", np.nan),
                          "angular_error_median": angle.get("median", np.nan),
                          "acc_30deg": angle.get("acc_30deg", np.nan)})
     return pd.DataFrame(rows)
 
 
-def pose_seed_frame(records: list[dict]) -> pd.DataFrame:
-    """One row per group of records differing only in seed (and epochs): the mean and the
-    sample std (ddof 1) over seeds of the mean angular error, and each seed's mean."""
+def pose_seed_frame(groups: dict) -> pd.DataFrame:
+    """One row per learned record of each row (``groups`` from :func:`pose_groups`): its
+    seed, budget and test scores; the main table's figures are their means."""
     rows = []
-    for group in _varied_groups(records, "seed", ignored=("epochs",)):
-        group = sorted(group, key=lambda r: r["checkpoint"]["settings"]["seed"])
-        means = np.array([r["metrics"]["angular_error"].get("mean", np.nan) for r in group])
-        rows.append({"family": _family(group[0]), "recovery": group[0]["recovery"]["label"],
-                     "model": model_description(group[0]), "seeds": len(group),
-                     "seed_values": ", ".join(str(r["checkpoint"]["settings"]["seed"]) for r in group),
-                     "angular_error": float(means.mean()), "angular_error_std": float(means.std(ddof=1)),
-                     "per_seed_means": ", ".join(f"{m:.4f}" for m in means)})
+    for (label, recovery), group in groups.items():
+        for r in group:
+            checkpoint = r.get("checkpoint")
+            if not checkpoint:
+                continue
+            angle, budget = r["metrics"]["angular_error"], checkpoint.get("budget") or {}
+            rows.append({"method": label, "recovery": recovery, "oracle": is_oracle(r), "seed": _seed(r),
+                         "record_label": r["method"]["label"], "epochs": budget.get("epochs", checkpoint.get("epoch")),
+                         "best_epoch": checkpoint.get("best_epoch"), "samples_seen": budget.get("samples_seen"),
+                         "train_minutes": budget["train_seconds"] / 60 if "train_seconds" in budget else np.nan,
+                         "angular_error": angle.get("mean", np.nan), "angular_error_median": angle.get("median", np.nan),
+                         "acc_30deg": angle.get("acc_30deg", np.nan)})
     return pd.DataFrame(rows)
 
 
@@ -228,28 +357,55 @@ def _markdown(title: str, head: list[str], body: list[list[str]], note: str = ""
     return "\n".join(lines + ([f"\n{note}"] if note else [])) + "\n"
 
 
+def _seed_cell(value) -> str:
+    return "-" if value is None or pd.isna(value) else str(int(value))
+
+
 def _percent(value) -> str:
     return _fmt(100 * value, "{:.0f}%")
 
 
+def _method_cell(row) -> str:
+    return f"{row.method} (oracle)" if row.get("oracle") else row.method
+
+
 def pose_markdown(frame: pd.DataFrame, title: str) -> str:
-    """Markdown: the paper's Tables 2 and 3 side by side, with median and accuracy."""
-    head = ["Pose method", "Recovery", "Model", "Angular error (rad)", "Median (rad)", "Rotation MSE", "<= 10 deg",
-            "<= 30 deg", "ms/image", "failed"]
-    body = [[row.method, row.recovery, row.model,
+    """Markdown: the paper's Tables 2 and 3 side by side, seeds pooled, with median,
+    accuracy and the share of the degradation gap closed."""
+    head = ["Pose method", "Recovery", "Model", "Seeds", "Epochs", "Angular error (rad)", "seed std", "Median (rad)",
+            "Rotation MSE", "<= 10 deg", "<= 30 deg", "Gap closed", "ms/image", "failed"]
+    body = [[row.method, f"{row.recovery} (oracle)" if row.oracle else row.recovery, row.model,
+             "-" if pd.isna(row.seeds) else f"{int(row.seeds)}", str(row.epochs),
              f"{_fmt(row.angular_error, '{:.3f}')} ({_fmt(row.angular_error_std, '{:.3f}')})",
-             _fmt(row.angular_error_median, "{:.3f}"),
+             _fmt(row.angular_error_seed_std, "{:.3f}"), _fmt(row.angular_error_median, "{:.3f}"),
              f"{_fmt(row.rotation_mse, '{:.4f}')} ({_fmt(row.rotation_mse_std, '{:.4f}')})",
-             _percent(row.acc_10deg), _percent(row.acc_30deg), f"{row.ms_per_image:.2f}", f"{int(row.failed)}"]
+             _percent(row.acc_10deg), _percent(row.acc_30deg), _percent(row.gap_closed), f"{row.ms_per_image:.2f}",
+             f"{int(row.failed)}"]
             for _, row in frame.iterrows()]
-    return _markdown(title, head, body)
+    return _markdown(title, head, body, "Learned rows: the mean over seeds of each figure; the std across images "
+                                        "in parentheses, the std over seeds of the mean beside it. Gap closed: "
+                                        "(none - variant) / (none - clean) of the mean angular error. clean is an "
+                                        "oracle (the clean renders): a bound, not a method, and never ranked.")
+
+
+def paired_markdown(frame: pd.DataFrame, title: str) -> str:
+    """Markdown of :func:`paired_frame`."""
+    head = ["Pose method", "Recovery", "Against", "Images", "Seeds", "Mean difference (rad)", "95% interval",
+            "Verdict"]
+    body = [[row.method, row.recovery, row.reference, f"{int(row.images)}",
+             f"{int(row.seeds)} vs {int(row.reference_seeds)}", f"{row.difference:+.3f}",
+             f"[{row.low:+.3f}, {row.high:+.3f}]", row.verdict] for _, row in frame.iterrows()]
+    return _markdown(title, head, body, "Paired on the same test images: the variant's angular error minus the "
+                                        "reference's, averaged over images and seeds (negative: lower error). "
+                                        "The interval is a bootstrap that resamples the images (jointly) and each "
+                                        "row's seeds (rsobench.bench.compare).")
 
 
 def pose_errors_markdown(frame: pd.DataFrame, title: str) -> str:
     """Markdown of :func:`pose_error_frame`."""
-    head = ["Pose method", "Recovery", "Model", "n", "> 150 deg", "near x", "near y", "near z", "near none",
+    head = ["Pose method", "Recovery", "Seed", "Model", "n", "> 150 deg", "near x", "near y", "near z", "near none",
             "Median (rad)"]
-    body = [[row.method, row.recovery, row.model, f"{int(row.n)}", _percent(row.above_150deg),
+    body = [[row.method, row.recovery, _seed_cell(row.seed), row.model, f"{int(row.n)}", _percent(row.above_150deg),
              *[_percent(row[f"near_{a}"]) for a in ("x", "y", "z", "none")], _fmt(row.angular_error_median, "{:.3f}")]
             for _, row in frame.iterrows()]
     return _markdown(title, head, body, "Near an axis: of the errors above 150 deg, those whose error rotation "
@@ -258,18 +414,21 @@ def pose_errors_markdown(frame: pd.DataFrame, title: str) -> str:
 
 def pose_ablation_markdown(frame: pd.DataFrame, title: str) -> str:
     """Markdown of :func:`pose_ablation_frame`."""
-    head = ["Pose method", "Recovery", "Model", "Rotation", "Angular error (rad)", "Median (rad)", "<= 30 deg"]
-    body = [[row.method, row.recovery, row.model, row.rotation, _fmt(row.angular_error, "{:.3f}"),
+    head = ["Pose method", "Recovery", "Seed", "Model", "Rotation", "Angular error (rad)", "Median (rad)",
+            "<= 30 deg"]
+    body = [[row.method, row.recovery, _seed_cell(row.seed), row.model, row.rotation, _fmt(row.angular_error, "{:.3f}"),
              _fmt(row.angular_error_median, "{:.3f}"), _percent(row.acc_30deg)] for _, row in frame.iterrows()]
     return _markdown(title, head, body)
 
 
 def pose_seeds_markdown(frame: pd.DataFrame, title: str) -> str:
     """Markdown of :func:`pose_seed_frame`."""
-    head = ["Pose method", "Recovery", "Model", "Seeds", "Angular error (rad), mean over seeds", "std over seeds",
-            "Per-seed means (rad)"]
-    body = [[row.family, row.recovery, row.model, f"{int(row.seeds)} ({row.seed_values})",
-             _fmt(row.angular_error, "{:.3f}"), _fmt(row.angular_error_std, "{:.3f}"), row.per_seed_means]
+    head = ["Pose method", "Recovery", "Seed", "Epochs (best)", "Samples seen", "Train min", "Angular error (rad)",
+            "Median (rad)", "<= 30 deg", "Record"]
+    body = [[row.method, f"{row.recovery} (oracle)" if row.oracle else row.recovery, _seed_cell(row.seed),
+             f"{_fmt(row.epochs, '{}')} ({_fmt(row.best_epoch, '{}')})", _fmt(row.samples_seen, "{:,}"),
+             _fmt(row.train_minutes, "{:.1f}"), _fmt(row.angular_error, "{:.3f}"),
+             _fmt(row.angular_error_median, "{:.3f}"), _percent(row.acc_30deg), row.record_label]
             for _, row in frame.iterrows()]
     return _markdown(title, head, body)
 
@@ -292,9 +451,10 @@ def recovery_latex(frame: pd.DataFrame, caption: str) -> str:
 
 def pose_latex(frame: pd.DataFrame, caption: str) -> str:
     """booktabs LaTeX: the paper's Tables 2 and 3 (mean and std) in one table."""
-    head = ["Pose method", "Recovery", "Model", "Angular error (rad)", "std", "Rotation MSE", "std", "median (rad)",
-            "failed"]
-    body = [[row.method, row.recovery, row.model, _fmt(row.angular_error, "{:.3f}"),
+    head = ["Pose method", "Recovery", "Model", "Seeds", "Angular error (rad)", "std", "Rotation MSE", "std",
+            "median (rad)", "failed"]
+    body = [[row.method, f"{row.recovery} (oracle)" if row.oracle else row.recovery, row.model,
+             "-" if pd.isna(row.seeds) else f"{int(row.seeds)}", _fmt(row.angular_error, "{:.3f}"),
              _fmt(row.angular_error_std, "{:.3f}"),
              _fmt(row.rotation_mse, "{:.4f}"), _fmt(row.rotation_mse_std, "{:.4f}"),
              _fmt(row.angular_error_median, "{:.3f}"), f"{int(row.failed)}"] for _, row in frame.iterrows()]
@@ -316,23 +476,32 @@ def box_plots(samples: dict[str, pd.DataFrame], path: Path, title: str) -> None:
     save_figure(fig, path, dpi=110)
 
 
-def violin_plots(samples: dict[tuple[str, str], pd.DataFrame], path: Path, title: str) -> None:
-    """Violin plots of angular error per recovery variant, one panel per pose method."""
-    methods = list(dict.fromkeys(m for m, _ in samples))
-    fig = new_figure(max(7.0, 1.3 * max(sum(1 for k in samples if k[0] == m) for m in methods) + 1.5),
-                     3.2 * len(methods), layout="constrained")
+def violin_plots(pooled: dict[tuple[str, str], np.ndarray], oracle: set, path: Path, title: str) -> None:
+    """Violins of angular error: one panel per pose method, one violin per recovery
+    variant (``pooled``: the errors of all its seeds), the oracle variants last and shaded."""
+    methods = list(dict.fromkeys(m for m, _ in pooled))
+    widest = max(sum(1 for k in pooled if k[0] == m) for m in methods)
+    fig = new_figure(max(7.0, 1.3 * widest + 1.5), 3.2 * len(methods), layout="constrained")
     axes = np.atleast_1d(fig.subplots(len(methods), 1, squeeze=False)[:, 0])
     for ax, method in zip(axes, methods):
-        keys = [k for k in samples if k[0] == method]
-        data = [samples[k].angular_error.dropna().to_numpy() for k in keys]
+        keys = sorted((k for k in pooled if k[0] == method), key=lambda k: k in oracle)
+        data = [pooled[k] for k in keys]
         shown = [i for i, d in enumerate(data) if len(d)]
         if shown:
-            ax.violinplot([data[i] for i in shown], positions=[i + 1 for i in shown], showmedians=True)
+            parts = ax.violinplot([data[i] for i in shown], positions=[i + 1 for i in shown], showmedians=True)
+            for body, i in zip(parts["bodies"], shown):
+                if keys[i] in oracle:
+                    body.set_facecolor("lightgrey")
+                    body.set_hatch("//")
+            for i in shown:
+                if keys[i] in oracle:
+                    ax.axvspan(i + 0.5, i + 1.5, color="0.93", zorder=0)
         ax.axhline(np.pi / 2 + 2 / np.pi, color="grey", lw=0.8, ls="--", label="chance: mean 2.21 rad")
-        ax.set_xticks(range(1, len(keys) + 1), [k[1] for k in keys], rotation=20, ha="right", fontsize=8)
+        ax.set_xticks(range(1, len(keys) + 1), [f"{k[1]} (oracle)" if k in oracle else k[1] for k in keys],
+                      rotation=20, ha="right", fontsize=8)
         ax.set_ylim(0, np.pi)
         ax.set_ylabel("angular error (rad)")
-        ax.set_title(f"{method}, by recovery variant", fontsize=9)
+        ax.set_title(f"{method}, by recovery variant (seeds pooled)", fontsize=9)
         ax.legend(fontsize=7, loc="upper right")
     fig.suptitle(title, fontsize=9)
     save_figure(fig, path, dpi=110)
@@ -439,31 +608,43 @@ def _recovery_outputs(items, out: Path, stem: str, dataset_id: str, condition: s
 def _pose_outputs(items, out: Path, stem: str, dataset_id: str, condition: str, split: str) -> str:
     items = sorted(items, key=lambda item: _pose_key(item[1]))
     records = [r for _, r in items]
-    frame = pose_frame(records)
+    samples = {_run(r): pd.read_parquet(p.parent / r["results_file"]) for p, r in items}
+    groups = pose_groups(records)
+    main = main_groups(groups)
+    frame = pose_frame(records, main)
     title = f"Pose estimation: {dataset_id}, condition {condition}, {split} split ({records[0]['samples']} images)"
     texts = [pose_markdown(frame, title)]
     _write_tables(out / f"{stem}-pose", frame, texts[0],
                   pose_latex(frame, f"Pose estimation on {dataset_id} ({condition}, {split}): angular error (rad) "
                                     "and rotation-matrix MSE"))
-    samples = {_run(r): pd.read_parquet(p.parent / r["results_file"]) for p, r in items}
-    violin_plots(samples, out / f"{stem}-pose-violins.png", title)
+    pooled = {key: np.concatenate([samples[_run(r)].angular_error.dropna().to_numpy() for r in group])
+              for key, group in main.items()}
+    violin_plots(pooled, {key for key, group in main.items() if is_oracle(group[0])},
+                 out / f"{stem}-pose-violins.png", title)
+    paired = paired_frame(main, samples)
+    if len(paired):
+        texts.append(paired_markdown(paired, f"Does recovery help pose? Paired differences: {dataset_id}, "
+                                             f"{condition}, {split}"))
+        _write_md_csv(out / f"{stem}-pose-paired", paired, texts[-1])
 
     analysed = [r for r in records if set(ROTATION_COLUMNS + PRED_COLUMNS) <= set(samples[_run(r)])]   # older: none
     if analysed:
         errors = pose_error_frame(analysed, samples)
         texts.append(pose_errors_markdown(errors, f"Large pose errors: {dataset_id}, {condition}, {split}"))
         _write_md_csv(out / f"{stem}-pose-errors", errors, texts[-1])
-        learned = [r for r in analysed if r.get("checkpoint")]
+        learned = [r for r in analysed if r.get("checkpoint") and not is_oracle(r)]
         best = min(learned, key=lambda r: r["metrics"]["angular_error"].get("mean", np.inf)) if learned else None
         shown = [r for r in analysed if _family(r) != "random"] or analysed    # chance is the figure's dashed curve
         names = {_run(r): "{} after {}".format(*_run(r)) for r in shown}
         error_figure({names[_run(r)]: samples[_run(r)] for r in shown}, out / f"{stem}-pose-errors.png", title,
                      highlight=names[_run(best)] if best else None)
-    for suffix, frame_of, markdown_of, what in (
-            ("ablation", pose_ablation_frame, pose_ablation_markdown, "rotation representation"),
-            ("seeds", pose_seed_frame, pose_seeds_markdown, "seeds")):
-        table = frame_of(records)
-        if len(table):
-            texts.append(markdown_of(table, f"Pose {what}: {dataset_id}, {condition}, {split}"))
-            _write_md_csv(out / f"{stem}-pose-{suffix}", table, texts[-1])
+    ablation = pose_ablation_frame(records)
+    if len(ablation):
+        texts.append(pose_ablation_markdown(ablation, f"Pose rotation representation: {dataset_id}, {condition}, "
+                                                      f"{split}"))
+        _write_md_csv(out / f"{stem}-pose-ablation", ablation, texts[-1])
+    seeds = pose_seed_frame(groups)
+    if len(seeds):
+        texts.append(pose_seeds_markdown(seeds, f"Pose seeds: {dataset_id}, {condition}, {split}"))
+        _write_md_csv(out / f"{stem}-pose-seeds", seeds, texts[-1])
     return "\n".join(texts)

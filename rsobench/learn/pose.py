@@ -27,7 +27,7 @@ the best checkpoint of the default preset trained on the same recovery variant, 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import SpecError, check_number
 from ..files import canonical_sha256, write_npy
 from ..methods.store import restored_images, split_rows
-from .checkpoint import TrainedMethod
+from .trained import TrainedMethod
 from .train import TrainSettings, seeded_model
 
 FEATURE_BATCH = 32
@@ -43,8 +43,10 @@ FEATURE_BATCH = 32
 
 @dataclass(frozen=True)
 class PoseSettings(TrainSettings):
-    """A pose run: the backbone, its initial weights, the head's representation, the
-    crop's jitter, over the common settings."""
+    """A pose run: the backbone, its initial weights, the head's representation, what the
+    network sees (:class:`~rsobench.learn.resnet.NetworkInput`: crop, input size,
+    stretch, stem channels) and the augmentation (shift, scale, noise), over the common
+    settings."""
 
     backbone: str
     weights: str
@@ -52,7 +54,12 @@ class PoseSettings(TrainSettings):
     finetune: bool
     rotation: str
     head: list
+    input_px: int
+    stretch: str
+    channels: int
     jitter_px: int
+    scale_jitter: float
+    noise_jitter: float
 
     def validate(self) -> None:
         from .resnet import check_backbone
@@ -61,8 +68,13 @@ class PoseSettings(TrainSettings):
         super().validate()
         check_backbone(self.backbone)
         check_representation(self.rotation)
-        if self.crop_px and self.crop_px < 32:
-            raise SpecError("crop_px", self.crop_px, "0 (full frames) or at least 32 (a ResNet reduces by 32)")
+        self.network_input.validate()
+        check_number("scale_jitter", self.scale_jitter, 0.0, 0.5)
+        check_number("noise_jitter", self.noise_jitter, 0.0, 10.0)
+        if self.frozen and (self.scale_jitter or self.noise_jitter or self.jitter_px):
+            raise SpecError("jitter_px, scale_jitter, noise_jitter", [self.jitter_px, self.scale_jitter,
+                                                                      self.noise_jitter],
+                            "0 with frozen features (they are computed once per image)")
         if self.weights not in ("none", "imagenet"):
             raise SpecError("weights", self.weights, "'none' (random initialisation) or 'imagenet'")
         if not isinstance(self.weights_file, str):
@@ -72,6 +84,13 @@ class PoseSettings(TrainSettings):
         check_number("jitter_px", self.jitter_px, 0, max(self.crop_px // 4, 0), integer=True)
         if not isinstance(self.head, list) or not all(isinstance(w, int) and 0 < w <= 65536 for w in self.head):
             raise SpecError("head", self.head, "a list of hidden layer widths (integers), e.g. [384, 96] or []")
+
+    @property
+    def network_input(self):
+        """What the network sees (:class:`~rsobench.learn.resnet.NetworkInput`)."""
+        from .resnet import NetworkInput
+
+        return NetworkInput(self.crop_px, self.input_px, self.stretch, self.channels)
 
     @property
     def frozen(self) -> bool:
@@ -89,16 +108,17 @@ def restored_split(folder: Path, recovery: str, recovery_params: dict, split: st
     return restored
 
 
-def cached_features(net, backbone: str, restored, crop_px: int, weights_info: dict, device,
+def cached_features(net, backbone: str, restored, spec, weights_info: dict, device,
                     progress: bool) -> np.ndarray:
-    """(N, F) backbone features of a store entry's images, computed once and kept in the entry."""
+    """(N, F) backbone features of a store entry's images seen as ``spec``
+    (:class:`~rsobench.learn.resnet.NetworkInput`), computed once and kept in the entry."""
     import torch
     from tqdm.auto import tqdm
 
-    from .resnet import STRETCH, network_input
+    from .resnet import network_input
 
-    key = canonical_sha256({"images_sha256": restored.sha256, "weights": weights_info, "crop_px": crop_px,
-                            "stretch": STRETCH, "backbone": backbone})
+    key = canonical_sha256({"images_sha256": restored.sha256, "weights": weights_info, "backbone": backbone,
+                            **asdict(spec)})
     path = restored.folder / f"features-{key[:12]}.npy"
     if path.is_file():
         features = np.load(path)
@@ -109,7 +129,7 @@ def cached_features(net, backbone: str, restored, crop_px: int, weights_info: di
     with torch.no_grad():
         for start in tqdm(range(0, len(restored.images), FEATURE_BATCH), desc="features", unit="batch",
                           disable=not progress, dynamic_ncols=True):
-            x = network_input(restored.images[start:start + FEATURE_BATCH], crop_px).to(device)
+            x = network_input(restored.images[start:start + FEATURE_BATCH], spec).to(device)
             chunks.append(net.backbone(x).cpu().numpy())
     features = np.concatenate(chunks).astype(np.float32)
     write_npy(path, features)
@@ -135,7 +155,7 @@ class PoseJob:
         import torch
 
         from ..dataset.layout import ROTATION_COLUMNS
-        from .resnet import PoseNet, backbone_weights
+        from .resnet import PoseNet, backbone_weights, stem_weights
 
         self.method, self.settings, self.device = method, settings, device
         self.manifest, condition, train_rows = split_rows(folder, condition, "train")
@@ -145,12 +165,12 @@ class PoseJob:
         train = restored_split(folder, recovery, recovery_params, "train", condition, results, progress)
         val = restored_split(folder, recovery, recovery_params, "val", condition, results, progress)
         self.recovery_label = train.entry["label"]
-        self.model = seeded_model(lambda: PoseNet(settings.backbone, settings.rotation, settings.head),
-                                  settings.seed)
+        self.model_config = {"backbone": settings.backbone, "rotation": settings.rotation, "head": settings.head,
+                             "channels": settings.channels}
+        self.model = seeded_model(lambda: PoseNet(**self.model_config), settings.seed)
         if state is not None:
-            self.model.backbone.load_state_dict(state, strict=False)
+            self.model.backbone.load_state_dict(stem_weights(state, settings.channels), strict=False)
         self.model.to(device)
-        self.model_config = {"backbone": settings.backbone, "rotation": settings.rotation, "head": settings.head}
         self.provenance = {"method": method, "dataset": {"dataset_id": self.manifest["dataset_id"],
                                                          "spec_sha256": self.manifest["spec_sha256"]},
                            "condition": condition, "split_sizes": {"train": len(train_rows), "val": len(val_rows)},
@@ -165,7 +185,7 @@ class PoseJob:
                 p.requires_grad_(False)
             self.trainable = self.model.head
             self.x_train, self.x_val = (
-                torch.from_numpy(cached_features(self.model, settings.backbone, restored, settings.crop_px,
+                torch.from_numpy(cached_features(self.model, settings.backbone, restored, settings.network_input,
                                                  weights_info, device, progress)) for restored in (train, val))
         else:
             from ..methods.pose import object_centres
@@ -175,24 +195,31 @@ class PoseJob:
             self.trainable = self.model
             self.train_images = train.images
             self.centres = object_centres(train.images)
-            self.x_val = network_input(val.images, settings.crop_px)      # fixed: prepared once
+            self.x_val = network_input(val.images, settings.network_input)      # fixed: prepared once
 
     def run_dir(self, out: Path, label: str) -> Path:
         return out / self.manifest["dataset_id"] / self.condition / "pose" / self.recovery_label / label
 
     def _inputs(self, index, generator):
-        """Network inputs of training images ``index`` (cached features, or crops with jitter)."""
+        """Network inputs of training images ``index``: cached features, or crops with the
+        augmentation (shift, scale, noise), each drawn from ``generator``."""
         import torch
 
         from .resnet import network_input
 
-        if self.settings.frozen:
+        settings, n = self.settings, len(index)
+        if settings.frozen:
             return self.x_train[index]
-        offsets = None
-        if self.settings.jitter_px:
-            jitter = self.settings.jitter_px
-            offsets = torch.randint(-jitter, jitter + 1, (len(index), 2), generator=generator).numpy()
-        return network_input(self.train_images[index], self.settings.crop_px, self.centres[index], offsets)
+        offsets = scales = noise = None
+        if settings.jitter_px:
+            offsets = torch.randint(-settings.jitter_px, settings.jitter_px + 1, (n, 2), generator=generator).numpy()
+        if settings.scale_jitter:
+            scales = (1 + settings.scale_jitter * (2 * torch.rand(n, generator=generator, dtype=torch.float64) - 1)
+                      ).numpy()
+        if settings.noise_jitter:
+            noise = settings.noise_jitter * torch.rand(n, generator=generator, dtype=torch.float64).numpy()
+        return network_input(self.train_images[index], settings.network_input, self.centres[index], offsets, scales,
+                             noise, generator)
 
     def batches(self, generator):
         import torch
@@ -226,7 +253,7 @@ class PoseJob:
 class ResNetPose(TrainedMethod):
     """ResNet features and a rotation head, trained by ``rsobench train`` (CPU defaults:
     ResNet18 from random initialisation on a 96 px object-centred crop, SVD head).
-    Parameters as :class:`~rsobench.learn.checkpoint.TrainedMethod`."""
+    Parameters as :class:`~rsobench.learn.trained.TrainedMethod`."""
 
     name = "resnet18-svd"
     task = "pose"
@@ -234,8 +261,10 @@ class ResNetPose(TrainedMethod):
 
     def __init__(self, preset: str = "cpu", checkpoint: str | None = None, batch_size: int = 32,
                  device: str = "auto"):
+        from .resnet import NetworkInput
+
         super().__init__(preset, checkpoint, batch_size, device)
-        self.crop_px = int(self.training["settings"]["crop_px"])
+        self.network_input = NetworkInput.of(self.training["settings"])
 
     def build_model(self, data: dict):
         from .resnet import PoseNet
@@ -257,7 +286,7 @@ class ResNetPose(TrainedMethod):
         out = np.empty((len(images), 3, 3))
         with torch.no_grad():
             for start in range(0, len(images), self.batch_size):
-                x = network_input(images[start:start + self.batch_size], self.crop_px).to(self.device)
+                x = network_input(images[start:start + self.batch_size], self.network_input).to(self.device)
                 out[start:start + len(x)] = self.model.rotations(self.model(x)).double().cpu().numpy()
         return out
 

@@ -26,7 +26,7 @@ from ..dataset.layout import load_images
 from ..errors import SpecError, check_number
 from ..methods.pose import object_centres
 from ..methods.store import restored_images, split_rows
-from .checkpoint import TrainedMethod
+from .trained import TrainedMethod
 from .train import TrainSettings, seeded_model
 
 UPSTREAM = {"unet": None, "gk-unet": ("gk-tikhonov", {"iterations": 10})}   # method -> input recovery
@@ -180,7 +180,7 @@ class RecoveryJob:
 
 class UNetRecovery(TrainedMethod):
     """U-Net trained on degraded / clean pairs (the paper's best recovery method).
-    Parameters as :class:`~rsobench.learn.checkpoint.TrainedMethod` (presets ``cpu``,
+    Parameters as :class:`~rsobench.learn.trained.TrainedMethod` (presets ``cpu``,
     ``paper``)."""
 
     name = "unet"

@@ -6,13 +6,19 @@ paper's head, 2048 features for ResNet50, 512 for ResNet18; ``head = []`` gives 
 linear layer), whose ``size`` outputs a rotation representation maps to a rotation
 (:mod:`rsobench.learn.rotations`; ``svd``: Levinson et al. 2020).
 
-What the network sees (:func:`network_input`) is fixed: a ``crop_px`` square centred on
-the object (:func:`rsobench.methods.pose.object_centres`, estimated from the image
-itself; 0 = the whole frame), its square root, replicated to 3 channels and normalised
-with the ImageNet mean and std. The square root, because the photometric scale is dim
-(the object's peak is 0.1-0.8 of full scale, the sky ~3e-3, the solar panels' faint
-parts ~1e-2): it brings them to 0.1-0.9, where ImageNet features were learnt, and it is
-the variance-stabilising transform of photon noise.
+What the network sees (:class:`NetworkInput`, :func:`network_input`) is fixed per run: a
+``crop_px`` square centred on the object (:func:`rsobench.methods.pose.object_centres`,
+estimated from the image itself; 0 = the whole frame), resampled to ``input_px`` (area
+average; 0 = the crop as is), stretched, as 1 channel or replicated to 3, and normalised
+with the ImageNet mean and std. The default stretch is the square root, because the
+photometric scale is dim (the object's peak is 0.1-0.8 of full scale, the sky ~3e-3, the
+solar panels' faint parts ~1e-2): it brings them to 0.1-0.9, where ImageNet features
+were learnt, and it is the variance-stabilising transform of photon noise; ``linear``
+keeps the photometric scale. Training may shift the crop (``jitter_px``), scale it
+(``scale_jitter``: the crop's side times a factor in [1 - s, 1 + s], resampled to the
+same input size) and add noise (``noise_jitter``: Gaussian noise of up to that many times
+the image's own robust noise level): none of them turns the object against the sun,
+so the label stays exact.
 
 Initial weights (:func:`backbone_weights`): ``none`` (random initialisation), or
 ``imagenet`` through torchvision's weights API and cache (``$TORCH_HOME/hub/checkpoints``),
@@ -30,6 +36,7 @@ from __future__ import annotations
 
 import re
 import socket
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,14 +45,14 @@ from torch import nn
 
 from ..errors import SpecError
 from ..files import sha256_file
-from ..methods.pose import centred_crops, object_centres
+from ..methods.pose import MAD_TO_SIGMA, centred_crops, object_centres
 from .rotations import check_representation, to_rotation
 
 BACKBONES = {"resnet18": ("ResNet18_Weights", "IMAGENET1K_V1"), "resnet50": ("ResNet50_Weights", "IMAGENET1K_V2")}
 HEAD = (384, 96)
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-STRETCH = "sqrt"
+STRETCHES = ("sqrt", "linear")
 DOWNLOAD_TIMEOUT_S = 30
 
 
@@ -65,9 +72,11 @@ class PoseNet(nn.Module):
     head : sequence of int
         Widths of the head's hidden layers: the paper's (384, 96), or () for one linear
         layer from the features.
+    channels : {1, 3}
+        Input channels of the stem: 3 (torchvision's, the image replicated) or 1.
     """
 
-    def __init__(self, backbone: str = "resnet18", rotation: str = "svd", head=HEAD):
+    def __init__(self, backbone: str = "resnet18", rotation: str = "svd", head=HEAD, channels: int = 3):
         import torchvision
 
         super().__init__()
@@ -75,6 +84,10 @@ class PoseNet(nn.Module):
         size = check_representation(rotation)
         self.rotation = rotation
         self.backbone = getattr(torchvision.models, backbone)(weights=None)
+        if channels == 1:
+            self.backbone.conv1 = nn.Conv2d(1, 64, kernel_size=7, stride=2, padding=3, bias=False)
+        elif channels != 3:
+            raise SpecError("channels", channels, "1 or 3 (input channels of the stem)")
         width = self.backbone.fc.in_features
         self.backbone.fc = nn.Identity()
         layers: list[nn.Module] = []
@@ -92,21 +105,79 @@ class PoseNet(nn.Module):
         return to_rotation(outputs, self.rotation)
 
 
-def network_input(images: np.ndarray, crop_px: int, centres: np.ndarray | None = None,
-                  offsets: np.ndarray | None = None) -> torch.Tensor:
-    """(N, H, W) images on the photometric scale -> (N, 3, S, S) network inputs.
+@dataclass(frozen=True)
+class NetworkInput:
+    """How images become network inputs (see the module docstring); a checkpoint's
+    settings name it (:meth:`of`)."""
+
+    crop_px: int = 96
+    input_px: int = 0
+    stretch: str = "sqrt"
+    channels: int = 3
+
+    @classmethod
+    def of(cls, settings: dict) -> "NetworkInput":
+        """From a run's settings (a checkpoint written before a field existed: its default)."""
+        return cls(**{k: settings[k] for k in ("crop_px", "input_px", "stretch", "channels") if k in settings})
+
+    def validate(self) -> None:
+        if self.crop_px and self.crop_px < 32:
+            raise SpecError("crop_px", self.crop_px, "0 (full frames) or at least 32 (a ResNet reduces by 32)")
+        if self.input_px and (self.input_px < 32 or not self.crop_px):
+            raise SpecError("input_px", self.input_px, "0 (the crop as is) or at least 32, with crop_px > 0")
+        if self.stretch not in STRETCHES:
+            raise SpecError("stretch", self.stretch, f"one of {', '.join(STRETCHES)}")
+        if self.channels not in (1, 3):
+            raise SpecError("channels", self.channels, "1 or 3 (input channels of the stem)")
+
+
+def network_input(images: np.ndarray, spec: NetworkInput, centres: np.ndarray | None = None,
+                  offsets: np.ndarray | None = None, scales: np.ndarray | None = None,
+                  noise: np.ndarray | None = None, generator=None) -> torch.Tensor:
+    """(N, H, W) images on the photometric scale -> (N, C, S, S) network inputs.
 
     ``centres`` (N, 2) default to :func:`object_centres` of the images; ``offsets`` (N, 2)
-    shift them (training jitter). See the module docstring for the stretch.
+    shift them, ``scales`` (N,) scale the crop's side, and ``noise`` (N,) adds Gaussian
+    noise of that many times each image's robust noise level (median absolute deviation
+    of the frame), drawn from ``generator`` (training augmentation).
     """
     images = np.asarray(images, dtype=np.float32)
-    if crop_px:
+    side = spec.input_px or spec.crop_px
+    if spec.crop_px:
         centres = object_centres(images) if centres is None else centres
-        images = centred_crops(images, crop_px, centres if offsets is None else centres + offsets)
-    x = torch.from_numpy(np.sqrt(np.clip(images, 0.0, 1.0)))[:, None].expand(-1, 3, -1, -1)
+        centres = centres if offsets is None else centres + offsets
+        if scales is None and side == spec.crop_px:
+            x = torch.from_numpy(centred_crops(images, spec.crop_px, centres))[:, None]
+        else:
+            sizes = np.full(len(images), spec.crop_px) if scales is None else np.maximum(
+                np.rint(spec.crop_px * np.asarray(scales)).astype(int), 8)
+            x = torch.cat([torch.nn.functional.interpolate(
+                torch.from_numpy(centred_crops(images[k:k + 1], int(size), centres[k:k + 1]))[:, None],
+                size=(side, side), mode="area" if size >= side else "bilinear")
+                for k, size in enumerate(sizes)])
+    else:
+        x = torch.from_numpy(images)[:, None]
+    if noise is not None:
+        flat = images.reshape(len(images), -1)
+        sigma = MAD_TO_SIGMA * np.median(np.abs(flat - np.median(flat, axis=1, keepdims=True)), axis=1)
+        scale = torch.from_numpy((np.asarray(noise) * sigma).astype(np.float32)).view(-1, 1, 1, 1)
+        x = x + scale * torch.randn(x.shape, generator=generator)
+    x = x.clamp(0.0, 1.0)
+    if spec.stretch == "sqrt":
+        x = x.sqrt()
     mean = torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1)
     std = torch.tensor(IMAGENET_STD).view(1, 3, 1, 1)
-    return ((x - mean) / std).contiguous()
+    if spec.channels == 1:
+        mean, std = mean.mean(dim=1, keepdim=True), std.mean(dim=1, keepdim=True)
+    return ((x.expand(-1, spec.channels, -1, -1) - mean) / std).contiguous()
+
+
+def stem_weights(state: dict, channels: int) -> dict:
+    """A torchvision state dict for a stem of ``channels`` inputs: for 1, the RGB filters
+    of ``conv1`` summed (the image replicated to 3 channels gives the same response)."""
+    if channels == 1:
+        state = {**state, "conv1.weight": state["conv1.weight"].sum(dim=1, keepdim=True)}
+    return state
 
 
 def _official(backbone: str):

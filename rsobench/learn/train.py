@@ -41,7 +41,9 @@ from .checkpoint import load_checkpoint, save_checkpoint
 
 JOBS = {"unet": "rsobench.learn.recovery:RecoveryJob", "gk-unet": "rsobench.learn.recovery:RecoveryJob",
         "resnet18-svd": "rsobench.learn.pose:PoseJob", "resnet50-svd": "rsobench.learn.pose:PoseJob"}
-LR_SCHEDULES = ("constant", "cosine")
+LR_SCHEDULES = ("constant", "cosine", "onecycle")
+ONECYCLE_WARMUP = 0.3          # share of the steps that warm the lr up (Smith & Topin 2019's default)
+ONECYCLE_DIV = 25.0            # the warm-up starts at lr / 25
 NOT_IN_LABEL = ("epochs", "preset", "weights_file")   # a run may be extended; a file is named by its sha256
 
 
@@ -169,14 +171,21 @@ def epoch_generator(seed: int, epoch: int):
     return torch.Generator().manual_seed(int(state[0] % 2**63))
 
 
-def epoch_lr(settings: TrainSettings, epoch: int) -> float:
-    """The learning rate of an epoch (1-based): ``lr`` throughout (``constant``, the
-    paper's), or from ``lr`` down along half a cosine over ``epochs`` (``cosine``;
-    Loshchilov & Hutter 2017, without restarts), so it depends on the epoch alone and a
-    resumed run continues the same schedule."""
+def scheduled_lr(settings: TrainSettings, progress: float) -> float:
+    """The learning rate at ``progress`` (finished steps / all steps, in [0, 1)): ``lr``
+    throughout (``constant``, the paper's); from ``lr`` down along half a cosine
+    (``cosine``; Loshchilov & Hutter 2017, without restarts); or ``onecycle`` (Smith &
+    Topin 2019): up from ``lr / 25`` to ``lr`` along half a cosine over the first 30% of
+    the steps, then down along half a cosine towards 0. It depends on the step alone,
+    so a resumed run continues the same schedule."""
     if settings.lr_schedule == "constant":
         return settings.lr
-    return 0.5 * settings.lr * (1 + math.cos(math.pi * (epoch - 1) / settings.epochs))
+    if settings.lr_schedule == "cosine":
+        return 0.5 * settings.lr * (1 + math.cos(math.pi * progress))
+    if progress < ONECYCLE_WARMUP:
+        start = settings.lr / ONECYCLE_DIV
+        return start + (settings.lr - start) * 0.5 * (1 - math.cos(math.pi * progress / ONECYCLE_WARMUP))
+    return 0.5 * settings.lr * (1 + math.cos(math.pi * (progress - ONECYCLE_WARMUP) / (1 - ONECYCLE_WARMUP)))
 
 
 def seeded_model(build, seed: int):
@@ -264,14 +273,15 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
         while state["epoch"] < settings.epochs and state["stale_epochs"] < settings.patience:
             epoch = state["epoch"] + 1
             t0 = time.perf_counter()
-            for group in optimizer.optimizer.param_groups:
-                group["lr"] = epoch_lr(settings, epoch)
+            steps = math.ceil(job.train_size / settings.batch_size)
             job.trainable.train()
             total, seen = 0.0, 0
             bar = tqdm(total=job.train_size, desc=f"{job.method} epoch {epoch}/{settings.epochs}", unit="image",
                        disable=not progress, dynamic_ncols=True)
             try:
-                for x, y in job.batches(epoch_generator(settings.seed, epoch)):
+                for step, (x, y) in enumerate(job.batches(epoch_generator(settings.seed, epoch))):
+                    for group in optimizer.optimizer.param_groups:
+                        group["lr"] = scheduled_lr(settings, (epoch - 1 + step / steps) / settings.epochs)
                     loss = job.loss(x, y)
                     optimizer.zero_grad()
                     loss.backward()

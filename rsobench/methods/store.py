@@ -22,6 +22,11 @@ figure is estimated from the degraded frame and the sensor model
 (:func:`rsobench.sim.degrade.estimate_noise_sigma`) unless ``noise = "oracle"``, and the
 kernel is the condition's ePSF unless ``kernel = "effective"`` (the ePSF with the halo
 that the degradation added, an oracle).
+
+``clean`` (:data:`CLEAN`) is no recovery method but the oracle input of pose methods: the
+clean renders themselves, kept in the store like a method's output (entry ``clean-<key12>``
+with ``"oracle": true``), so that a pose method learns from and is scored on them by the
+same path. It bounds what any recovery can give pose.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ STORE_DIR = "restored"
 ENTRY_FILE = "entry.json"
 STORE_SCHEMA_VERSION = 1
 PARTIAL_DIR = "partial"       # finished batches of an entry being computed
+CLEAN = "clean"               # the oracle input of pose methods: the clean renders
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,8 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
         raise SpecError("--workers", workers, "an integer of at least 1")
     folder = Path(dataset)
     manifest, condition, rows = split_rows(folder, condition, split)
+    if method == CLEAN:
+        return _clean_entry(folder, manifest, condition, split, rows, params, Path(results))
     params = dict(params or {})
     resolve = getattr(method_class(method), "resolve_params", None)
     if resolve is not None:
@@ -201,6 +209,32 @@ def restored_images(dataset: str | Path, method: str = "none", split: str = "tes
     write_json(entry_dir / ENTRY_FILE, entry)
     shutil.rmtree(job.partial_dir, ignore_errors=True)
     return Restored(images, samples, entry, entry_dir, computed=True, method=instance)
+
+
+def _clean_entry(folder: Path, manifest: dict, condition: str, split: str, rows: pd.DataFrame, params,
+                 results: Path) -> Restored:
+    """The store entry of the oracle input :data:`CLEAN`: the split's clean renders."""
+    if params:
+        raise SpecError("--recovery-param", params, f"none with --recovery {CLEAN} (the clean renders, an oracle)")
+    key = {"dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"], "condition": condition,
+           "split": split, "method": CLEAN, "params": {}, "oracle": True}
+    key_sha = canonical_sha256(key)
+    entry_dir = results / manifest["dataset_id"] / condition / split / STORE_DIR / f"{CLEAN}-{key_sha[:12]}"
+    found = _read_entry(entry_dir, key_sha, None)
+    if found is not None:
+        return found
+    images = load_images(folder, rows.clean_path).astype(np.float32)
+    samples = pd.DataFrame({"sample_id": rows.sample_id.to_numpy(), "failed": False, "failure": "",
+                            "noise_sigma_input": np.nan, "seconds": 0.0})
+    entry_dir.mkdir(parents=True, exist_ok=True)
+    write_npy(entry_dir / "images.npy", images)
+    write_parquet(entry_dir / "samples.parquet", samples)
+    entry = {"store_schema_version": STORE_SCHEMA_VERSION, "key": key, "key_sha256": key_sha, "label": CLEAN,
+             "oracle": True, "method_class": None, "images_sha256": sha256_file(entry_dir / "images.npy"),
+             "samples_sha256": sha256_file(entry_dir / "samples.parquet"), "samples": len(rows), "failed": 0,
+             "seconds_per_image": 0.0}
+    write_json(entry_dir / ENTRY_FILE, entry)
+    return Restored(images, samples, entry, entry_dir, computed=True)
 
 
 @dataclass(frozen=True)

@@ -126,108 +126,176 @@ def checkpoint(input_label: str = "none", **changes) -> dict:
     return {"path": "checkpoints/best.pt", "sha256": "0" * 64, "dataset": {k: MANIFEST[k] for k in
                                                                         ("dataset_id", "spec_sha256")},
             "condition": "nominal", "input": {"recovery": {"name": input_label, "params": {}}, "label": input_label},
-            "epoch": settings["epochs"], "best_epoch": 20, "best_val": 0.4, "settings": settings}
+            "epoch": settings["epochs"], "best_epoch": 20, "best_val": 0.4, "settings": settings,
+            "budget": {"epochs": settings["epochs"], "samples_seen": 800 * settings["epochs"],
+                       "train_seconds": 12.0 * settings["epochs"]}}
+
+
+N_IMAGES = 40
+TRUTH = Rotation.random(N_IMAGES, random_state=np.random.default_rng(99)).as_matrix()   # one test split
 
 
 def write_pose_record(results, name: str, label: str, recovery: str, ckpt: dict | None, seed: int,
-                      flips: float) -> tuple[dict, pd.DataFrame]:
-    """A pose record and its Parquet: a share ``flips`` of half-turns about body z, the
-    rest off by small turns (``ckpt`` None: uniform random predictions, the control)."""
+                      flips: float, spread: float = 40.0) -> tuple[dict, pd.DataFrame]:
+    """A pose record and its Parquet on the test split :data:`TRUTH`: a share ``flips`` of
+    half-turns about body z, the rest off by turns up to ``spread`` degrees (``ckpt``
+    None: uniform random predictions, the control)."""
     rng = np.random.default_rng(seed)
-    n = 40
-    truth = Rotation.random(n, random_state=rng).as_matrix()
     if ckpt is None:
-        predicted = Rotation.random(n, random_state=rng).as_matrix()
+        predicted = Rotation.random(N_IMAGES, random_state=rng).as_matrix()
     else:
         turns = [body_turn([0, 0, 1], 179) if rng.random() < flips else
-                 body_turn(rng.normal(size=3), rng.uniform(0, 40)) for _ in range(n)]
-        predicted = truth @ np.array(turns)
-    samples = samples_frame(truth, predicted, failed=np.arange(n) == 0)
+                 body_turn(rng.normal(size=3), rng.uniform(0, spread)) for _ in range(N_IMAGES)]
+        predicted = TRUTH @ np.array(turns)
+    samples = samples_frame(TRUTH, predicted, failed=np.arange(N_IMAGES) == 0)
     path = record_path(results, MANIFEST["dataset_id"], *SPLIT, "pose", label, recovery)
     write_parquet(path.with_suffix(".parquet"), samples)
-    record = new_record(MANIFEST, *SPLIT, "pose", name, label, FakePose({"seed": seed} if ckpt is None else
-                                                                         {"preset": "cpu"}, ckpt))
-    record.update({"recovery": {"label": recovery, "name": recovery, "params": {}},
-                   "inputs": {"noise": "estimated", "kernel": "epsf"},
+    if ckpt is None:
+        params = {"seed": seed}
+    else:       # what TrainedMethod.params holds: the preset and the settings the run changed
+        changed = {k: v for k, v in ckpt["settings"].items() if k not in ("preset", "epochs", "backbone", "weights",
+                                                                          "finetune", "crop_px", "lr")}
+        params = {"preset": ckpt["settings"]["preset"], **{k: v for k, v in changed.items() if (k, v) not in (("seed", 0),
+                                                                                         ("rotation", "svd"))},
+                  "checkpoint": "best.pt"}
+    record = new_record(MANIFEST, *SPLIT, "pose", name, label, FakePose(params, ckpt))
+    oracle = recovery == "clean"
+    record.update({"recovery": {"label": recovery, "name": recovery, "params": {}, "oracle": oracle},
+                   "oracle": oracle, "inputs": {"noise": "estimated", "kernel": "epsf"},
                    "metrics": {"angular_error": pose_summary(samples.angular_error),
                                "rotation_mse": summarize(samples.rotation_mse),
                                "speed_score": summarize(samples.speed_score)},
-                   "samples": n, "failed": int(samples.failed.sum()), "seconds_per_image": 1e-3,
+                   "samples": N_IMAGES, "failed": int(samples.failed.sum()), "seconds_per_image": 1e-3,
                    "results_file": path.with_suffix(".parquet").name})
     write_record(path, record)
     return record, samples
 
 
-def test_leaderboard_pose_tables_errors_ablation_and_seeds(tmp_path):
-    results, board = tmp_path / "results", tmp_path / "board"
-    runs = {   # (method label, recovery label): record, samples, expected model column
-        ("random", "none"): (*write_pose_record(results, "random", "random", "none", None, 0, 0), "-"),
-        ("resnet18-svd-cpu", "none"): (*write_pose_record(
-            results, "resnet18-svd", "resnet18-svd-cpu", "none", checkpoint(), 1, 0.3),
-            "resnet18, random init, crop 96 px, svd"),
-        ("resnet18-svd-cpu-6d000000", "none"): (*write_pose_record(
-            results, "resnet18-svd", "resnet18-svd-cpu-6d000000", "none", checkpoint(rotation="6d"), 2, 0.1),
-            "resnet18, random init, crop 96 px, 6d"),
-        ("resnet18-svd-cpu-5eed0001", "none"): (*write_pose_record(
-            results, "resnet18-svd", "resnet18-svd-cpu-5eed0001", "none", checkpoint(seed=1, epochs=40), 3, 0.5),
-            "resnet18, random init, crop 96 px, svd"),
-        ("resnet18-svd-cpu", "gk-tikhonov"): (*write_pose_record(
-            results, "resnet18-svd", "resnet18-svd-cpu", "gk-tikhonov", checkpoint(), 4, 0.2),
-            "resnet18, random init, crop 96 px, svd, trained on none"),
-        ("resnet50-svd-cpu", "gk-unet-cpu"): (*write_pose_record(
-            results, "resnet50-svd", "resnet50-svd-cpu", "gk-unet-cpu",
-            checkpoint("gk-unet-cpu", backbone="resnet50", weights="imagenet", crop_px=0), 5, 0.0),
-            "resnet50, ImageNet frozen, full frame, svd"),
-        ("resnet50-svd-cpu-f1e00000", "gk-unet-cpu"): (*write_pose_record(
-            results, "resnet50-svd", "resnet50-svd-cpu-f1e00000", "gk-unet-cpu",
-            checkpoint("gk-unet-cpu", backbone="resnet50", weights="imagenet", finetune=True, crop_px=0, lr=1e-4),
-            6, 0.05), "resnet50, ImageNet fine-tuned, full frame, svd"),
-    }
+SEED_LABELS = {0: "resnet18-svd-cpu", 1: "resnet18-svd-cpu-5eed0001", 2: "resnet18-svd-cpu-5eed0002"}
+
+
+@pytest.fixture(scope="module")
+def pose_board(tmp_path_factory):
+    """Synthetic records: controls, a learned row of 3 seeds on none and on gk-tikhonov,
+    2 seeds on the clean oracle, an ablation run (6d), a transfer result and a frozen
+    ResNet50; the leaderboard built from them."""
+    tmp = tmp_path_factory.mktemp("board")
+    results, board = tmp / "results", tmp / "board"
+    records = {}
+
+    def add(name, label, recovery, ckpt, seed, flips, spread=40.0):
+        records[label, recovery] = write_pose_record(results, name, label, recovery, ckpt, seed, flips, spread)
+
+    add("random", "random", "none", None, 0, 0)
+    add("nearest-train", "nearest-train", "none", None, 1, 0)
+    add("nearest-train", "nearest-train", "clean", None, 1, 0)
+    for seed, label in SEED_LABELS.items():
+        add("resnet18-svd", label, "none", checkpoint(seed=seed), 10 + seed, 0.3)
+        add("resnet18-svd", label, "gk-tikhonov", checkpoint("gk-tikhonov", seed=seed), 20 + seed, 0.2)
+        if seed < 2:
+            add("resnet18-svd", label, "clean", checkpoint("clean", seed=seed), 30 + seed, 0.0, 10.0)
+    add("resnet18-svd", "resnet18-svd-cpu-6d000000", "none", checkpoint(rotation="6d"), 40, 0.1)
+    add("resnet18-svd", "resnet18-svd-cpu", "unet-cpu", checkpoint(), 50, 0.2)                  # trained on none
+    add("resnet50-svd", "resnet50-svd-paper", "gk-unet-cpu",
+        checkpoint("gk-unet-cpu", preset="paper", backbone="resnet50", weights="imagenet", crop_px=0), 60, 0.0)
     text = build_leaderboard(results, board)
+    return board, records, text
 
+
+def _means(records, recovery, seeds=(0, 1, 2)):
+    return np.array([records[SEED_LABELS[s], recovery][0]["metrics"]["angular_error"]["mean"] for s in seeds])
+
+
+def test_leaderboard_pose_table_pools_seeds_and_flags_the_oracle(pose_board):
+    board, records, text = pose_board
     for suffix in (".md", ".csv", ".tex", "-errors.md", "-errors.csv", "-errors.png", "-ablation.md",
-                   "-ablation.csv", "-seeds.md", "-seeds.csv", "-violins.png"):
+                   "-ablation.csv", "-seeds.md", "-seeds.csv", "-violins.png", "-paired.md", "-paired.csv"):
         assert (board / f"{STEM}-pose{suffix}").is_file(), suffix
-    assert (board / f"{STEM}-pose-errors.png").read_bytes()[:4] == b"\x89PNG"
+    assert (board / f"{STEM}-pose-violins.png").read_bytes()[:4] == b"\x89PNG"
 
-    pose = pd.read_csv(board / f"{STEM}-pose.csv", keep_default_na=False)
-    assert list(pose.columns[:3]) == ["method", "recovery", "model"]
-    assert sorted(zip(pose.method, pose.recovery)) == sorted(runs)
-    for _, row in pose.iterrows():
-        record, _, model = runs[row.method, row.recovery]
-        assert row.angular_error == pytest.approx(record["metrics"]["angular_error"]["mean"])
-        assert row.model == model
-        assert f"| {row.method} | {row.recovery} | {model} |" in text
-    assert "Model" in (board / f"{STEM}-pose.tex").read_text()
+    pose = pd.read_csv(board / f"{STEM}-pose.csv")
+    assert list(pose.columns[:4]) == ["method", "recovery", "oracle", "model"]
+    assert list(zip(pose.method, pose.recovery)) == [
+        ("random", "none"), ("nearest-train", "none"), ("nearest-train", "clean"),
+        ("resnet18-svd-cpu", "none"), ("resnet18-svd-cpu", "gk-tikhonov"),
+        ("resnet18-svd-cpu (trained on none)", "unet-cpu"), ("resnet18-svd-cpu", "clean"),
+        ("resnet50-svd-paper", "gk-unet-cpu")]                  # no hash, no ablation run; the oracle last
+    rows = pose.set_index(["method", "recovery"])
+    assert list(pose.oracle) == [r == "clean" for r in pose.recovery]
+    for recovery, seeds in (("none", (0, 1, 2)), ("gk-tikhonov", (0, 1, 2)), ("clean", (0, 1))):
+        row = rows.loc[("resnet18-svd-cpu", recovery)]
+        means = _means(records, recovery, seeds)
+        assert row.seeds == len(seeds)
+        assert row.angular_error == pytest.approx(means.mean())
+        assert row.angular_error_seed_std == pytest.approx(np.std(means, ddof=1))
+        medians = [records[SEED_LABELS[s], recovery][0]["metrics"]["angular_error"]["median"] for s in seeds]
+        assert row.angular_error_median == pytest.approx(np.mean(medians))
+    none, gk, clean = (_means(records, r, s).mean() for r, s in (("none", (0, 1, 2)), ("gk-tikhonov", (0, 1, 2)),
+                                                                  ("clean", (0, 1))))
+    assert rows.loc[("resnet18-svd-cpu", "gk-tikhonov")].gap_closed == pytest.approx((none - gk) / (none - clean))
+    assert np.isnan(rows.loc[("resnet18-svd-cpu", "none")].gap_closed)
+    assert np.isnan(rows.loc[("resnet18-svd-cpu", "clean")].gap_closed)
+    assert "| resnet18-svd-cpu | clean (oracle) |" in text and "never ranked" in text
+    assert rows.loc[("resnet50-svd-paper", "gk-unet-cpu")].model == "resnet50, ImageNet frozen, full frame, svd"
+    assert rows.loc[("resnet18-svd-cpu (trained on none)", "unet-cpu")].model.endswith("trained on none")
 
+
+def test_leaderboard_seed_rows_are_the_records_and_aggregate_to_the_main_table(pose_board):
+    board, records, _ = pose_board
+    seeds = pd.read_csv(board / f"{STEM}-pose-seeds.csv")
+    pose = pd.read_csv(board / f"{STEM}-pose.csv").set_index(["method", "recovery"])
+    learned = {k: v for k, v in records.items() if v[0]["checkpoint"]}
+    assert len(seeds) == len(learned)                # one row per learned record, ablation runs included
+    for (method, recovery), group in seeds.groupby(["method", "recovery"]):
+        if method.startswith("resnet18-svd-cpu ["):
+            continue
+        assert group.angular_error.mean() == pytest.approx(pose.loc[(method, recovery)].angular_error)
+        assert group.acc_30deg.mean() == pytest.approx(pose.loc[(method, recovery)].acc_30deg)
+    row = seeds[(seeds.method == "resnet18-svd-cpu") & (seeds.recovery == "none")].sort_values("seed")
+    assert list(row.seed) == [0, 1, 2] and list(row.record_label) == list(SEED_LABELS.values())
+    assert list(row.epochs) == [30] * 3 and list(row.train_minutes) == pytest.approx([6.0] * 3)
+
+
+def test_leaderboard_paired_differences_are_computed_on_the_same_images(pose_board):
+    from rsobench.bench.compare import error_matrix, paired_difference, shared_images
+
+    board, records, text = pose_board
+    paired = pd.read_csv(board / f"{STEM}-pose-paired.csv")
+    got = {(r.method, r.recovery, r.reference): r for r in paired.itertuples()}
+    assert set(got) == {("nearest-train", "clean", "none"), ("resnet18-svd-cpu", "gk-tikhonov", "none"),
+                        ("resnet18-svd-cpu", "gk-tikhonov", "clean"), ("resnet18-svd-cpu", "clean", "none")}
+    variant = [records[SEED_LABELS[s], "gk-tikhonov"][1] for s in (0, 1, 2)]
+    reference = [records[SEED_LABELS[s], "none"][1] for s in (0, 1, 2)]
+    ids = shared_images(variant, reference)
+    assert len(ids) == N_IMAGES - 1                  # image 0 failed
+    expected = paired_difference(error_matrix(variant, ids), error_matrix(reference, ids))
+    row = got["resnet18-svd-cpu", "gk-tikhonov", "none"]
+    assert (row.difference, row.low, row.high) == pytest.approx((expected.mean, expected.low, expected.high))
+    assert (row.images, row.seeds, row.reference_seeds, row.verdict) == (39, 3, 3, expected.verdict)
+    assert got["resnet18-svd-cpu", "clean", "none"].verdict == "helps"       # the oracle's errors are small
+    assert "### Does recovery help pose?" in text
+
+
+def test_leaderboard_errors_and_ablation_tables(pose_board):
+    board, records, text = pose_board
     errors = pd.read_csv(board / f"{STEM}-pose-errors.csv")
-    assert sorted(zip(errors.method, errors.recovery)) == sorted(runs)
+    assert len(errors) == len(records)
     for _, row in errors.iterrows():
-        error = runs[row.method, row.recovery][1].angular_error.dropna().to_numpy()
-        assert row.n == len(error)
-        assert row.above_150deg == pytest.approx(np.mean(error > np.radians(150)))
-    flipped = errors.set_index(["method", "recovery"]).loc[("resnet18-svd-cpu", "none")]
-    assert flipped.near_z == pytest.approx(1.0) and flipped.near_none == 0      # every flip is about body z
+        assert row.n == N_IMAGES - 1
+    flipped = errors[(errors.method == "resnet18-svd-cpu") & (errors.recovery == "none") & (errors.seed == 0)]
+    error = records["resnet18-svd-cpu", "none"][1].angular_error.dropna().to_numpy()
+    assert flipped.above_150deg.iloc[0] == pytest.approx(np.mean(error > np.radians(150)))
+    assert flipped.near_z.iloc[0] == pytest.approx(1.0) and flipped.near_none.iloc[0] == 0   # flips about body z
 
     ablation = pd.read_csv(board / f"{STEM}-pose-ablation.csv")
     assert list(ablation.rotation) == ["svd", "6d"]
-    assert list(ablation.method) == ["resnet18-svd-cpu", "resnet18-svd-cpu-6d000000"]
+    assert list(ablation.method) == ["resnet18-svd-cpu", "resnet18-svd-cpu [rotation=6d]"]
     assert set(ablation.recovery) == {"none"} and set(ablation.family) == {"resnet18-svd"}
     for _, row in ablation.iterrows():
-        metrics = runs[row.method, "none"][0]["metrics"]["angular_error"]
+        label = "resnet18-svd-cpu" if row.rotation == "svd" else "resnet18-svd-cpu-6d000000"
+        metrics = records[label, "none"][0]["metrics"]["angular_error"]
         assert (row.angular_error, row.angular_error_median, row.acc_30deg) == pytest.approx(
             (metrics["mean"], metrics["median"], metrics["acc_30deg"]))
-
-    seeds = pd.read_csv(board / f"{STEM}-pose-seeds.csv", dtype={"seed_values": str})
-    assert len(seeds) == 1
-    means = np.array([runs[label, "none"][0]["metrics"]["angular_error"]["mean"]
-                      for label in ("resnet18-svd-cpu", "resnet18-svd-cpu-5eed0001")])
-    row = seeds.iloc[0]
-    assert (row.family, row.recovery, row.seeds, row.seed_values) == ("resnet18-svd", "none", 2, "0, 1")
-    assert row.angular_error == pytest.approx(means.mean())
-    assert row.angular_error_std == pytest.approx(np.std(means, ddof=1))
-    assert [float(v) for v in row.per_seed_means.split(", ")] == pytest.approx(means, abs=1e-4)
-
     for name in ("Large pose errors", "Pose rotation representation", "Pose seeds"):
         assert f"### {name}: iss-synthetic-1.0.0, nominal, test" in text
     assert text.index("### Pose estimation") < text.index("### Large pose errors") < text.index("### Pose seeds")

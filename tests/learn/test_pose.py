@@ -19,7 +19,7 @@ from rsobench.errors import SpecError
 from rsobench.files import sha256_file
 from rsobench.learn.checkpoint import load_checkpoint
 from rsobench.learn.pose import ResNetPose
-from rsobench.learn.resnet import PoseNet, backbone_weights, network_input
+from rsobench.learn.resnet import NetworkInput, PoseNet, backbone_weights, network_input
 from rsobench.learn.train import train
 from rsobench.methods.pose import NearestTrain, centred_crops, object_centres
 from rsobench.methods.store import split_rows
@@ -152,13 +152,56 @@ def test_network_input_is_an_object_centred_sqrt_stretch(tiny_dataset):
     truth = np.stack([(weights.sum(2) * np.arange(clean.shape[1])).sum(1),
                       (weights.sum(1) * np.arange(clean.shape[2])).sum(1)], 1) / weights.sum((1, 2))[:, None]
     assert np.abs(object_centres(degraded) - truth).max() < 2.0          # found from the degraded image alone
-    x = network_input(degraded, 64)
+    x = network_input(degraded, NetworkInput(64, 0, "sqrt", 3))
     assert x.shape == (len(rows), 3, 64, 64)
     torch.testing.assert_close(x[:, 0] * 0.229 + 0.485, x[:, 1] * 0.224 + 0.456)      # one channel, replicated
     crop = centred_crops(degraded, 64, object_centres(degraded))
     np.testing.assert_allclose(x[:, 0].numpy() * 0.229 + 0.485, np.sqrt(np.clip(crop, 0, 1)), atol=1e-6)
     edge = centred_crops(degraded[:1], 64, np.array([[0.0, 0.0]]))
     assert edge[0, 0, 0] == np.median(degraded[0]) and edge[0, -1, -1] == degraded[0, 31, 31]
+
+    gray = network_input(degraded, NetworkInput(64, 32, "linear", 1))       # 1 channel, 2x2 area means
+    mean, std = np.mean([0.485, 0.456, 0.406]), np.mean([0.229, 0.224, 0.225])
+    area = np.clip(crop, 0, 1).reshape(len(rows), 32, 2, 32, 2).mean(axis=(2, 4))
+    assert gray.shape == (len(rows), 1, 32, 32)
+    np.testing.assert_allclose(gray[:, 0].numpy() * std + mean, area, atol=1e-6)
+    with pytest.raises(SpecError, match="stretch = 'log': one of sqrt, linear"):
+        NetworkInput(64, 0, "log", 3).validate()
+    with pytest.raises(SpecError, match="input_px = 16: 0 \\(the crop as is\\) or at least 32"):
+        NetworkInput(64, 16, "sqrt", 3).validate()
+
+
+def test_augmentation_keeps_the_label_and_lighting(tiny_dataset):
+    """Shift, scale and noise act on the image only: with all three at zero the training
+    input is the evaluation input, a scale of 1 is the plain crop, noise is zero-mean with
+    the requested level."""
+    _, _, rows = split_rows(tiny_dataset, "nominal", "test")
+    degraded = load_images(tiny_dataset, rows.degraded_path)
+    spec = NetworkInput(64, 0, "linear", 1)
+    centres = object_centres(degraded)
+    plain = network_input(degraded, spec)
+    zero = np.zeros(len(rows))
+    torch.testing.assert_close(network_input(degraded, spec, centres, np.zeros((len(rows), 2), int), zero + 1.0,
+                                             zero), plain)
+    shifted = network_input(degraded, spec, centres, np.tile([[2, -3]], (len(rows), 1)))
+    torch.testing.assert_close(shifted, network_input(degraded, spec, centres + [[2, -3]]))
+    bigger = network_input(degraded, spec, centres, scales=zero + 2.0)            # a 128 px crop at 64 px
+    wide = centred_crops(degraded, 128, centres)
+    area = np.clip(wide, 0, 1).reshape(len(rows), 64, 2, 64, 2).mean(axis=(2, 4))
+    np.testing.assert_allclose(bigger[:, 0].numpy() * spec_std() + spec_mean(), area, atol=1e-6)
+    dark = np.full((2, 135, 240), 0.5, dtype=np.float32)
+    dark += np.random.default_rng(0).normal(0, 0.01, dark.shape).astype(np.float32)
+    noisy = network_input(dark, spec, noise=np.array([3.0, 3.0]), generator=torch.Generator().manual_seed(1))
+    added = (noisy - network_input(dark, spec)).numpy() * spec_std()
+    assert abs(added.mean()) < 1e-3 and added.std() == pytest.approx(0.03, rel=0.1)
+
+
+def spec_mean():
+    return np.mean([0.485, 0.456, 0.406])
+
+
+def spec_std():
+    return np.mean([0.229, 0.224, 0.225])
 
 
 def test_pose_net_head_sizes_follow_the_representation():
@@ -205,3 +248,34 @@ def test_pose_records_on_recovery_variants_and_transfer(pose_run, tiny_dataset):
     with pytest.raises(SpecError, match="none at checkpoints/iss-tiny-1.0.0/nominal/pose/gk-tikhonov/"
                                         "resnet18-svd-cpu/best.pt; train one with .* --recovery gk-tikhonov"):
         evaluate("resnet18-svd", tiny_dataset, out=results, recovery="gk-tikhonov", progress=False)
+
+
+def test_the_clean_oracle_learns_from_and_is_scored_on_the_clean_renders(tiny_dataset, tmp_path):
+    from rsobench.methods.store import restored_images
+
+    results = tmp_path / "results"
+    result = train("resnet18-svd", tiny_dataset, epochs=1, batch_size=8, params=SMALL, recovery="clean",
+                   out=tmp_path / "ck", results=results, progress=False)
+    assert load_checkpoint(result.best)["input"]["label"] == "clean"
+    assert result.folder.relative_to(tmp_path / "ck").parts[:4] == ("iss-tiny-1.0.0", "nominal", "pose", "clean")
+    _, _, train_rows = split_rows(tiny_dataset, "nominal", "train")
+    stored = restored_images(tiny_dataset, "clean", "train", results=results, progress=False)
+    np.testing.assert_array_equal(stored.images, load_images(tiny_dataset, train_rows.clean_path))
+    assert stored.entry["oracle"] is True and stored.computed is False      # written once, by training
+
+    record = evaluate("resnet18-svd", tiny_dataset, recovery="clean", out=results,
+                      params={"checkpoint": str(result.best)}, progress=False).record
+    assert record["oracle"] is True and record["transfer"] is False
+    test_entry = restored_images(tiny_dataset, "clean", "test", results=results, progress=False)
+    assert record["recovery"] == {"label": "clean", "name": "clean", "oracle": True, "params": {}, "record": None,
+                                  "record_sha256": None, "images_sha256": test_entry.sha256}
+    split = results / "iss-tiny-1.0.0" / "nominal" / "test"
+    assert not (split / "recovery").exists()                   # the oracle is no recovery method: no record
+    nearest = evaluate("nearest-train", tiny_dataset, recovery="clean", out=results, progress=False).record
+    assert nearest["oracle"] is True and nearest["fit"]["images"] == len(train_rows)
+    degraded = evaluate("nearest-train", tiny_dataset, out=results, progress=False).record
+    assert degraded["oracle"] is False
+    with pytest.raises(SpecError, match="--recovery-param = .*none with --recovery clean"):
+        restored_images(tiny_dataset, "clean", "test", params={"iterations": 3}, results=results)
+    with pytest.raises(SpecError, match="method = 'clean': one of"):
+        evaluate("clean", tiny_dataset, out=results, progress=False)

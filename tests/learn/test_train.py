@@ -155,13 +155,18 @@ def test_gk_unet_trains_on_stored_gk_restorations(tiny_dataset, tmp_path):
     assert record["method"]["label"] == result.folder.name and record["failed"] == 0     # gk-unet-cpu-<hash>
 
 
-def test_learning_rate_schedules_depend_on_the_epoch_alone():
-    from rsobench.learn.train import epoch_lr, train_settings
+def test_learning_rate_schedules_depend_on_the_step_alone():
+    from rsobench.learn.train import scheduled_lr, train_settings
 
+    progress = np.linspace(0, 1, 11)[:-1]
     constant = train_settings("unet", epochs=4)
-    assert [epoch_lr(constant, e) for e in (1, 2, 3, 4)] == [1e-3] * 4
-    cosine = train_settings("resnet18-svd", {"lr_schedule": "cosine"}, epochs=4)
-    np.testing.assert_allclose([epoch_lr(cosine, e) for e in (1, 2, 3, 4)],
-                               [1e-3 * (1 + np.cos(np.pi * k / 4)) / 2 for k in range(4)])
-    with pytest.raises(SpecError, match="lr_schedule = 'linear': one of constant, cosine"):
+    assert [scheduled_lr(constant, t) for t in progress] == [1e-3] * 10
+    cosine = train_settings("resnet18-svd", {"lr_schedule": "cosine", "lr": 1e-3}, epochs=4)
+    np.testing.assert_allclose([scheduled_lr(cosine, t) for t in progress], 1e-3 * (1 + np.cos(np.pi * progress)) / 2)
+    onecycle = train_settings("resnet18-svd", {"lr_schedule": "onecycle", "lr": 1e-3}, epochs=4)
+    lrs = np.array([scheduled_lr(onecycle, t) for t in np.linspace(0, 1, 1001)[:-1]])
+    assert lrs[0] == pytest.approx(1e-3 / 25) and lrs.max() == pytest.approx(1e-3, rel=1e-5)
+    assert np.argmax(lrs) == 300 and lrs[-1] < 1e-7                 # peak at 30% of the steps, then down to ~0
+    assert np.all(np.diff(lrs[:301]) > 0) and np.all(np.diff(lrs[300:]) < 0)
+    with pytest.raises(SpecError, match="lr_schedule = 'linear': one of constant, cosine, onecycle"):
         train_settings("unet", {"lr_schedule": "linear"})

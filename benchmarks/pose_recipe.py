@@ -1,0 +1,179 @@
+"""The CPU pose recipe, found by measurement: an ablation of ``resnet18-svd`` around its preset.
+
+Usage: python benchmarks/pose_recipe.py [--dataset data/iss-small-1.0.0] [--recovery none]
+       [--rows NAME ...] [--seeds 0 1 2] [--results results-recipe] [--checkpoints checkpoints-recipe]
+       [--out leaderboard] [--list]
+
+Each row of :data:`ROWS` is a set of settings over the ``cpu`` preset of
+``baselines/resnet18-svd.toml`` (the row ``preset`` is the preset itself); each is trained
+once per seed on the train split of ``--recovery``'s output, selected on val and scored on
+the test split. A run that is already trained and scored is reused, and a run killed half
+way resumes from its last epoch, so the same command continues an interrupted ablation.
+The runs live in their own ``--results`` and ``--checkpoints`` folders: ablation rows never
+enter the main leaderboard. The script writes
+``<out>/<dataset_id>-<condition>-test-pose-recipe.{md,csv}``: per row the settings that
+differ from the preset, epochs, samples seen, minutes of training per model, and over the
+seeds the mean and std of the test mean angular error, the mean of the medians and of the
+share within 30 degrees, with ``nearest-train``'s figures on the same images as the
+reference line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from rsobench.bench.evaluate import evaluate
+from rsobench.dataset.layout import load_manifest
+from rsobench.files import atomic_write
+from rsobench.learn.train import run_label, train, train_settings
+
+# (row name, what it varies, settings over the cpu preset). The paper's choices are rows
+# even where they lose: Lookahead (k = 6, alpha = 0.5), a constant lr, the 384-96 head.
+ROWS = [
+    ("preset", "the preset", {}),
+    ("epochs-15", "budget", {"epochs": 15}),
+    ("epochs-60", "budget", {"epochs": 60}),
+    ("lookahead", "optimiser: Adam in Lookahead k=6, alpha=0.5 (the paper's)", {"lookahead_alpha": 0.5}),
+    ("lr-constant", "lr schedule: constant (the paper's)", {"lr_schedule": "constant"}),
+    ("lr-cosine", "lr schedule: half a cosine", {"lr_schedule": "cosine"}),
+    ("lr-3e-3", "peak lr 3e-3", {"lr": 3e-3}),
+    ("crop-96-input-96", "resolution: 96 px crop, not resampled", {"input_px": 0}),
+    ("crop-96-input-48", "resolution: 96 px crop at 48 px", {"input_px": 48}),
+    ("crop-128-input-64", "crop 128 px at 64 px", {"crop_px": 128, "input_px": 64}),
+    ("stem-3", "3-channel stem (the image replicated)", {"channels": 3}),
+    ("stretch-linear", "linear stretch", {"stretch": "linear"}),
+    ("head-384-96", "head 512-384-96-9 (the paper's)", {"head": [384, 96]}),
+    ("rotation-6d", "rotation head: 6D (Gram-Schmidt)", {"rotation": "6d"}),
+    ("rotation-quat", "rotation head: quaternion", {"rotation": "quat"}),
+    ("rotation-euler", "rotation head: XYZ Euler angles (the paper's suspect)", {"rotation": "euler"}),
+    ("batch-32", "batch 32", {"batch_size": 32}),
+    ("batch-8", "batch 8", {"batch_size": 8}),
+    ("no-jitter", "augmentation: none", {"jitter_px": 0, "scale_jitter": 0.0, "noise_jitter": 0.0}),
+    ("shift-only", "augmentation: shift only", {"scale_jitter": 0.0, "noise_jitter": 0.0}),
+    ("noise-jitter-2", "augmentation: noise up to 2x", {"noise_jitter": 2.0}),
+    ("scale-jitter-0.1", "augmentation: scale +-10%", {"scale_jitter": 0.1}),
+]
+DEFAULT_SEEDS = (0, 1, 2)
+METHOD = "resnet18-svd"
+
+
+def row_settings(params: dict) -> tuple[dict, int | None, int | None]:
+    """(params, epochs, batch_size) of a row for :func:`rsobench.learn.train.train`."""
+    params = dict(params)
+    return params, params.pop("epochs", None), params.pop("batch_size", None)
+
+
+def run_row(name: str, params: dict, seed: int, args) -> dict:
+    """Train (or resume) one row and seed, score it on test; one line of the table's runs."""
+    params, epochs, batch_size = row_settings(params)
+    settings = train_settings(METHOD, params, epochs, batch_size, seed)
+    t0 = time.perf_counter()
+    result = train(METHOD, args.dataset, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
+                   recovery=args.recovery, out=args.checkpoints, results=args.results, progress=False)
+    evaluated = evaluate(METHOD, args.dataset, recovery=args.recovery, out=args.results,
+                         params={"checkpoint": str(result.best)}, progress=False)
+    record = evaluated.record
+    error, budget = record["metrics"]["angular_error"], record["checkpoint"]["budget"]
+    line = {"row": name, "seed": seed, "label": run_label(METHOD, settings), "epochs": budget["epochs"],
+            "best_epoch": result.best_epoch, "samples_seen": budget["samples_seen"],
+            "train_minutes": budget["train_seconds"] / 60, "mean": error["mean"], "median": error["median"],
+            "acc_30deg": error["acc_30deg"], "record": str(evaluated.record_path)}
+    print(f"{name} seed {seed}: test mean {error['mean']:.3f} rad, median {error['median']:.3f}, within 30 deg "
+          f"{100 * error['acc_30deg']:.0f}%; {budget['epochs']} epochs (best {result.best_epoch}), "
+          f"{budget['train_seconds'] / 60:.1f} min of training ({time.perf_counter() - t0:.0f} s now)", flush=True)
+    return line
+
+
+def recipe_table(runs: pd.DataFrame, reference: dict | None) -> pd.DataFrame:
+    """One row per recipe row: the mean and std over seeds of the test mean angular error,
+    the means over seeds of the median and accuracy, the budget."""
+    rows = []
+    order = [name for name, _, _ in ROWS]
+    described = {name: (what, params) for name, what, params in ROWS}
+    for name, group in sorted(runs.groupby("row"), key=lambda item: order.index(item[0])):
+        what, params = described[name]
+        means = group["mean"].to_numpy()
+        rows.append({"row": name, "varies": what, "settings": json.dumps(params, sort_keys=True) if params else "-",
+                     "seeds": len(group), "epochs": int(group.epochs.iloc[0]),
+                     "samples_seen": int(group.samples_seen.iloc[0]),
+                     "train_minutes": float(group.train_minutes.mean()),
+                     "mean": float(means.mean()), "mean_std": float(means.std(ddof=1)) if len(means) > 1 else np.nan,
+                     "median": float(group["median"].mean()), "acc_30deg": float(group.acc_30deg.mean())})
+    table = pd.DataFrame(rows)
+    if reference is not None:
+        table = pd.concat([table, pd.DataFrame([reference])], ignore_index=True)
+    return table
+
+
+def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
+    head = ["Row", "Varies", "Settings over the preset", "Seeds", "Epochs", "Samples seen", "Train min/model",
+            "Mean (rad), mean over seeds", "std over seeds", "Median (rad)", "<= 30 deg"]
+    lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, r in table.iterrows():
+        std = "-" if pd.isna(r.mean_std) else f"{r.mean_std:.3f}"
+        cells = [r.row, r.varies, r.settings, "-" if pd.isna(r.seeds) else f"{int(r.seeds)}",
+                 "-" if pd.isna(r.epochs) else f"{int(r.epochs)}",
+                 "-" if pd.isna(r.samples_seen) else f"{int(r.samples_seen):,}",
+                 "-" if pd.isna(r.train_minutes) else f"{r.train_minutes:.1f}", f"{r['mean']:.3f}", std,
+                 f"{r['median']:.3f}", f"{100 * r.acc_30deg:.0f}%"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", f"The preset: {json.dumps(preset, sort_keys=True)}. Each row trains a ResNet18 from random "
+              "initialisation on 2 CPU cores; minutes include the val pass after each epoch."]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--dataset", default="data/iss-small-1.0.0")
+    parser.add_argument("--recovery", default="none")
+    parser.add_argument("--rows", nargs="*", default=None, help="rows to run (default: all)")
+    parser.add_argument("--seeds", nargs="*", type=int, default=list(DEFAULT_SEEDS))
+    parser.add_argument("--results", default="results-recipe")
+    parser.add_argument("--checkpoints", default="checkpoints-recipe")
+    parser.add_argument("--out", default="leaderboard")
+    parser.add_argument("--list", action="store_true", help="print the rows and exit")
+    args = parser.parse_args()
+    names = [name for name, _, _ in ROWS]
+    if args.list:
+        for name, what, params in ROWS:
+            print(f"{name:20s} {what}: {params}")
+        return
+    unknown = sorted(set(args.rows or []) - set(names))
+    if unknown:
+        parser.error(f"--rows {' '.join(unknown)}: not rows of the recipe ({', '.join(names)})")
+    chosen = [row for row in ROWS if args.rows is None or row[0] in args.rows]
+    runs_path = Path(args.results) / "pose-recipe-runs.csv"
+    runs = pd.read_csv(runs_path) if runs_path.is_file() else pd.DataFrame()
+    for name, _, params in chosen:
+        for seed in args.seeds:
+            line = run_row(name, params, seed, args)
+            keep = runs[~((runs.row == name) & (runs.seed == seed))] if len(runs) else runs
+            runs = pd.concat([keep, pd.DataFrame([line])], ignore_index=True)
+            runs_path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write(runs_path, lambda tmp: runs.to_csv(tmp, index=False))
+    manifest = load_manifest(args.dataset)
+    condition = next(iter(manifest["conditions"]))
+    nearest = evaluate("nearest-train", args.dataset, recovery=args.recovery, out=args.results,
+                       progress=False).record["metrics"]["angular_error"]
+    reference = {"row": "nearest-train", "varies": "template matching (no learning)", "settings": "-",
+                 "mean": nearest["mean"], "median": nearest["median"], "acc_30deg": nearest["acc_30deg"]}
+    table = recipe_table(runs, reference)
+    stem = Path(args.out) / f"{manifest['dataset_id']}-{condition}-test-pose-recipe"
+    preset = {k: v for k, v in asdict(train_settings(METHOD)).items() if k not in ("preset", "seed", "weights_file")}
+    markdown = recipe_markdown(table, f"Pose recipe: {METHOD} on {manifest['dataset_id']} ({condition}, test), "
+                                      f"after {args.recovery}", preset)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    atomic_write(stem.with_name(stem.name + ".md"), lambda tmp: tmp.write_text(markdown))
+    atomic_write(stem.with_name(stem.name + ".csv"), lambda tmp: table.to_csv(tmp, index=False))
+    print(markdown)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+"""Comparing pose rows: seeds pooled, paired differences on the same test images.
+
+A learned row is several trainings (seeds) of one recipe on one recovery variant; a
+control (``nearest-train``) is one. :func:`error_matrix` stacks a row's per-image angular
+errors as (seeds, images) over the test images both rows scored. :func:`paired_difference`
+is the mean over images and seeds of ``variant - reference`` (negative: the variant's
+error is lower) with a two-level bootstrap interval: each replicate draws the images
+with replacement (the same draw for both rows: the comparison is paired) and, for each
+row, its seeds with replacement, so that both the test sample and the training seed are
+sources of uncertainty (Efron & Tibshirani 1993, ch. 8 on nested resampling; Bouthillier
+et al. 2021 on the variance of learned benchmarks).
+
+References
+----------
+Efron, B. & Tibshirani, R. J. (1993), An Introduction to the Bootstrap, Chapman & Hall.
+Bouthillier, X. et al. (2021), Accounting for variance in machine learning benchmarks, MLSys.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+REPLICATES = 4000
+CONFIDENCE = 0.95
+SEED = 20241213
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """``variant - reference`` in mean angular error (rad) over shared images and seeds."""
+
+    mean: float
+    low: float
+    high: float
+    images: int
+    seeds_variant: int
+    seeds_reference: int
+
+    @property
+    def verdict(self) -> str:
+        """``helps`` (the interval lies below 0), ``hurts`` (above) or ``no measurable difference``."""
+        if self.high < 0:
+            return "helps"
+        if self.low > 0:
+            return "hurts"
+        return "no measurable difference"
+
+
+def error_matrix(samples: list[pd.DataFrame], sample_ids: np.ndarray) -> np.ndarray:
+    """(seeds, images) angular errors of a row's per-sample tables at ``sample_ids``."""
+    return np.stack([frame.set_index("sample_id").angular_error.reindex(sample_ids).to_numpy(np.float64)
+                     for frame in samples])
+
+
+def shared_images(*rows: list[pd.DataFrame]) -> np.ndarray:
+    """Sample ids that every table of every row scored (no failure)."""
+    ids = None
+    for frames in rows:
+        for frame in frames:
+            ok = set(frame.sample_id[np.isfinite(frame.angular_error.to_numpy(np.float64))])
+            ids = ok if ids is None else ids & ok
+    return np.array(sorted(ids or ()), dtype=np.int64)
+
+
+def paired_difference(variant: np.ndarray, reference: np.ndarray, replicates: int = REPLICATES,
+                      confidence: float = CONFIDENCE, seed: int = SEED) -> PairedDifference:
+    """Mean of ``variant - reference`` and its percentile bootstrap interval.
+
+    Parameters
+    ----------
+    variant, reference : ndarray, shape (seeds, images)
+        Per-image errors on the same images (columns), one row per seed (1 for a control).
+    replicates : int
+        Bootstrap replicates; in each, the images are drawn with replacement (one draw for
+        both) and each row's seeds with replacement (independently).
+    confidence : float
+        Central coverage of the interval.
+    seed : int
+        Seed of the draws (the interval is reproducible).
+    """
+    variant, reference = np.atleast_2d(variant), np.atleast_2d(reference)
+    if variant.shape[1] != reference.shape[1] or not variant.shape[1]:
+        raise ValueError(f"rows of errors on the same images, got {variant.shape} and {reference.shape}")
+    n = variant.shape[1]
+    rng = np.random.default_rng(seed)
+    weights = rng.multinomial(n, np.full(n, 1 / n), size=replicates) / n            # (B, images)
+    per_seed_v, per_seed_r = weights @ variant.T, weights @ reference.T              # (B, seeds)
+    pick_v = rng.integers(0, variant.shape[0], size=(replicates, variant.shape[0]))
+    pick_r = rng.integers(0, reference.shape[0], size=(replicates, reference.shape[0]))
+    stats = (np.take_along_axis(per_seed_v, pick_v, axis=1).mean(axis=1)
+             - np.take_along_axis(per_seed_r, pick_r, axis=1).mean(axis=1))
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(stats, [alpha, 1 - alpha])
+    return PairedDifference(float(variant.mean() - reference.mean()), float(low), float(high), n,
+                            variant.shape[0], reference.shape[0])

@@ -34,45 +34,48 @@ from rsobench.dataset.layout import load_manifest
 from rsobench.files import atomic_write
 from rsobench.learn.train import run_label, train, train_settings
 
-# (row name, what it varies, settings over the cpu preset). The paper's choices are rows
-# even where they lose: Lookahead (k = 6, alpha = 0.5), a constant lr, the 384-96 head.
+# (row name, what it varies, settings over the cpu preset). Every row but ``preset`` trains
+# for ABLATION_EPOCHS (half the preset's budget, so that 3 seeds of every row fit in a few
+# hours), and compares with ``epochs-20``, the preset at that budget. The paper's choices
+# are rows even where they lose: Lookahead (k = 6, alpha = 0.5), a constant lr, the 384-96
+# head, a 3-channel stem (ImageNet's).
+ABLATION_EPOCHS = 20
 ROWS = [
-    ("preset", "the preset", {}),
-    ("epochs-15", "budget", {"epochs": 15}),
-    ("epochs-60", "budget", {"epochs": 60}),
+    ("preset", "the preset (50 epochs)", {}),
+    ("epochs-20", "budget: 20 epochs (the reference of every row below)", {}),
     ("lookahead", "optimiser: Adam in Lookahead k=6, alpha=0.5 (the paper's)", {"lookahead_alpha": 0.5}),
     ("lr-constant", "lr schedule: constant (the paper's)", {"lr_schedule": "constant"}),
-    ("lr-cosine", "lr schedule: half a cosine", {"lr_schedule": "cosine"}),
-    ("lr-3e-3", "peak lr 3e-3", {"lr": 3e-3}),
-    ("crop-96-input-96", "resolution: 96 px crop, not resampled", {"input_px": 0}),
-    ("crop-96-input-48", "resolution: 96 px crop at 48 px", {"input_px": 48}),
-    ("crop-128-input-64", "crop 128 px at 64 px", {"crop_px": 128, "input_px": 64}),
+    ("lr-onecycle", "lr schedule: one-cycle", {"lr_schedule": "onecycle"}),
+    ("lr-1e-3", "lr 1e-3", {"lr": 1e-3}),
+    ("lr-1e-4", "lr 1e-4 (the paper's)", {"lr": 1e-4}),
+    ("input-96", "resolution: the 96 px crop as cut", {"input_px": 0}),
+    ("input-48", "resolution: the 96 px crop at 48 px", {"input_px": 48}),
+    ("crop-128", "crop 128 px at 64 px", {"crop_px": 128}),
     ("stem-3", "3-channel stem (the image replicated)", {"channels": 3}),
     ("stretch-linear", "linear stretch", {"stretch": "linear"}),
     ("head-384-96", "head 512-384-96-9 (the paper's)", {"head": [384, 96]}),
+    ("batch-16", "batch 16", {"batch_size": 16}),
+    ("no-shift", "augmentation: none (no shift)", {"jitter_px": 0}),
+    ("noise-2", "augmentation: shift and noise up to 2x", {"noise_jitter": 2.0}),
+    ("scale-0.1", "augmentation: shift and scale +-10%", {"scale_jitter": 0.1}),
     ("rotation-6d", "rotation head: 6D (Gram-Schmidt)", {"rotation": "6d"}),
     ("rotation-quat", "rotation head: quaternion", {"rotation": "quat"}),
     ("rotation-euler", "rotation head: XYZ Euler angles (the paper's suspect)", {"rotation": "euler"}),
-    ("batch-32", "batch 32", {"batch_size": 32}),
-    ("batch-8", "batch 8", {"batch_size": 8}),
-    ("no-jitter", "augmentation: none", {"jitter_px": 0, "scale_jitter": 0.0, "noise_jitter": 0.0}),
-    ("shift-only", "augmentation: shift only", {"scale_jitter": 0.0, "noise_jitter": 0.0}),
-    ("noise-jitter-2", "augmentation: noise up to 2x", {"noise_jitter": 2.0}),
-    ("scale-jitter-0.1", "augmentation: scale +-10%", {"scale_jitter": 0.1}),
 ]
 DEFAULT_SEEDS = (0, 1, 2)
 METHOD = "resnet18-svd"
 
 
-def row_settings(params: dict) -> tuple[dict, int | None, int | None]:
+def row_settings(name: str, params: dict) -> tuple[dict, int | None, int | None]:
     """(params, epochs, batch_size) of a row for :func:`rsobench.learn.train.train`."""
     params = dict(params)
-    return params, params.pop("epochs", None), params.pop("batch_size", None)
+    epochs = None if name == "preset" else ABLATION_EPOCHS
+    return params, epochs, params.pop("batch_size", None)
 
 
 def run_row(name: str, params: dict, seed: int, args) -> dict:
     """Train (or resume) one row and seed, score it on test; one line of the table's runs."""
-    params, epochs, batch_size = row_settings(params)
+    params, epochs, batch_size = row_settings(name, params)
     settings = train_settings(METHOD, params, epochs, batch_size, seed)
     t0 = time.perf_counter()
     result = train(METHOD, args.dataset, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
@@ -125,7 +128,9 @@ def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
                  f"{r['median']:.3f}", f"{100 * r.acc_30deg:.0f}%"]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", f"The preset: {json.dumps(preset, sort_keys=True)}. Each row trains a ResNet18 from random "
-              "initialisation on 2 CPU cores; minutes include the val pass after each epoch."]
+              f"initialisation on 2 CPU cores, every row but the preset for {ABLATION_EPOCHS} epochs (compare "
+              "them with epochs-20); minutes include the val pass after each epoch and depend on the load of "
+              "the machine."]
     return "\n".join(lines) + "\n"
 
 

@@ -199,8 +199,8 @@ def pose_frame(records: list[dict], groups: dict | None = None) -> pd.DataFrame:
         angles = [r["metrics"]["angular_error"] for r in group]
         matrices = [r["metrics"]["rotation_mse"] for r in group]
         means = np.array([a.get("mean", np.nan) for a in angles])
-        budget = [(r.get("checkpoint") or {}).get("budget") or {} for r in group]
-        epochs = sorted({b["epochs"] for b in budget if b.get("epochs")})
+        checkpoints = [r.get("checkpoint") or {} for r in group]
+        epochs = sorted({(c.get("budget") or {}).get("epochs", c.get("epoch")) for c in checkpoints} - {None})
         learned = bool(group[0].get("checkpoint"))
         rows.append({
             "method": label, "recovery": recovery, "oracle": is_oracle(group[0]), "model": model_description(group[0]),
@@ -237,33 +237,29 @@ def _gap_closed(frame: pd.DataFrame, row) -> float:
 
 
 def paired_frame(groups: dict, samples: dict) -> pd.DataFrame:
-    """For each method, each recovery variant against ``none`` and against the oracle:
-    the paired difference of angular error on the shared test images, seeds pooled."""
-    rows = []
+    """For each method, each recovery variant against ``none`` and against the oracle, and
+    the oracle against ``none`` (the gap): the paired difference of angular error on the
+    shared test images, seeds pooled (:func:`rsobench.bench.compare.paired_difference`)."""
+    pairs = []
     for (label, recovery), group in groups.items():
-        for reference in ("none", ORACLE):
-            if recovery == reference or (label, reference) not in groups:
-                continue
-            if is_oracle(group[0]) or (recovery == "none" and reference == ORACLE):
-                continue            # the oracle against none is the gap itself: its own row below
-            ref_group = groups[(label, reference)]
-            these, others = [samples[_run(r)] for r in group], [samples[_run(r)] for r in ref_group]
-            ids = shared_images(these, others)
-            if not len(ids):
-                continue
-            diff = paired_difference(error_matrix(these, ids), error_matrix(others, ids))
-            rows.append({"method": label, "recovery": recovery, "reference": reference, "images": diff.images,
-                         "seeds": diff.seeds_variant, "reference_seeds": diff.seeds_reference,
-                         "difference": diff.mean, "low": diff.low, "high": diff.high, "verdict": diff.verdict})
-    for (label, recovery), group in groups.items():       # the gap: clean against none
-        if is_oracle(group[0]) and (label, "none") in groups:
-            these, others = [samples[_run(r)] for r in group], [samples[_run(r)] for r in groups[(label, "none")]]
-            ids = shared_images(these, others)
-            if len(ids):
-                diff = paired_difference(error_matrix(these, ids), error_matrix(others, ids))
-                rows.append({"method": label, "recovery": recovery, "reference": "none", "images": diff.images,
-                             "seeds": diff.seeds_variant, "reference_seeds": diff.seeds_reference,
-                             "difference": diff.mean, "low": diff.low, "high": diff.high, "verdict": diff.verdict})
+        if is_oracle(group[0]):
+            pairs.append((label, recovery, "none"))
+        else:
+            pairs += [(label, recovery, reference) for reference in ("none", ORACLE)
+                      if recovery not in ("none", reference)]
+    rows = []
+    for label, recovery, reference in sorted(pairs, key=lambda p: is_oracle(groups[p[:2]][0])):
+        if (label, reference) not in groups:
+            continue
+        these = [samples[_run(r)] for r in groups[(label, recovery)]]
+        others = [samples[_run(r)] for r in groups[(label, reference)]]
+        ids = shared_images(these, others)
+        if not len(ids):
+            continue
+        diff = paired_difference(error_matrix(these, ids), error_matrix(others, ids))
+        rows.append({"method": label, "recovery": recovery, "reference": reference, "images": diff.images,
+                     "seeds": diff.seeds_variant, "reference_seeds": diff.seeds_reference,
+                     "difference": diff.mean, "low": diff.low, "high": diff.high, "verdict": diff.verdict})
     return pd.DataFrame(rows)
 
 
@@ -330,7 +326,8 @@ def pose_seed_frame(groups: dict) -> pd.DataFrame:
                          "record_label": r["method"]["label"], "epochs": budget.get("epochs", checkpoint.get("epoch")),
                          "best_epoch": checkpoint.get("best_epoch"), "samples_seen": budget.get("samples_seen"),
                          "train_minutes": budget["train_seconds"] / 60 if "train_seconds" in budget else np.nan,
-                         "angular_error": angle.get("mean", np.nan), "angular_error_median": angle.get("median", np.nan),
+                         "angular_error": angle.get("mean", np.nan),
+                         "angular_error_median": angle.get("median", np.nan),
                          "acc_30deg": angle.get("acc_30deg", np.nan)})
     return pd.DataFrame(rows)
 

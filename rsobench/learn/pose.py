@@ -68,6 +68,7 @@ class PoseSettings(TrainSettings):
         super().validate()
         check_backbone(self.backbone)
         check_representation(self.rotation)
+        check_number("input_px", self.input_px, 0, 4096, integer=True)
         self.network_input.validate()
         check_number("scale_jitter", self.scale_jitter, 0.0, 0.5)
         check_number("noise_jitter", self.noise_jitter, 0.0, 10.0)

@@ -19,6 +19,24 @@ from .train import changed_settings, resolve_device
 CHECKPOINTS_DIR = "checkpoints"
 
 
+def training_budget(path: Path, data: dict) -> dict:
+    """What the run behind a checkpoint cost: ``epochs`` trained, training ``samples_seen``
+    and ``train_seconds`` (training and the val pass of every epoch), read from the
+    ``last.pt`` beside a ``best.pt`` of the same run (the run went on after its best
+    epoch), and ``selected_epoch``, the epoch of these weights."""
+    run = data
+    last = path.with_name("last.pt")
+    if path.name != "last.pt" and last.is_file():
+        later = load_checkpoint(last, "--checkpoint", data.get("method"))
+        if later.get("settings") == data.get("settings") and later.get("dataset") == data.get("dataset"):
+            run = later
+    curve = run.get("val_curve") or []
+    epochs = int(run.get("epoch") or 0)
+    return {"epochs": epochs, "selected_epoch": data.get("epoch"),
+            "samples_seen": epochs * int((run.get("split_sizes") or {}).get("train", 0)),
+            "train_seconds": float(sum(row.get("seconds", 0.0) for row in curve))}
+
+
 class TrainedMethod:
     """A benchmark method that runs a network trained by ``rsobench train``.
 
@@ -60,11 +78,7 @@ class TrainedMethod:
         self.frame_size = tuple(data["frame_size"]) if "frame_size" in data else None   # (height, width)
         self.training = {k: data.get(k) for k in ("dataset", "condition", "input", "epoch", "best_epoch", "selection",
                                                   "best_val", "settings", "backbone_weights")}
-        curve = data.get("val_curve") or []
-        self.training["budget"] = {"epochs": data.get("epoch"),
-                                   "samples_seen": int(data.get("epoch") or 0) * int(
-                                       (data.get("split_sizes") or {}).get("train", 0)),
-                                   "train_seconds": float(sum(row.get("seconds", 0.0) for row in curve))}
+        self.training["budget"] = training_budget(Path(checkpoint), data)
         self.checkpoint_info = {"path": str(checkpoint), "sha256": self.checkpoint_sha256, **self.training}
         # the settings the run changed from its preset: the label names them as the run folder does
         self.params = {"preset": preset, **changed_settings(self.name, data["settings"]), "checkpoint": str(checkpoint)}

@@ -155,9 +155,9 @@ def write_pose_record(results, name: str, label: str, recovery: str, ckpt: dict 
     else:       # what TrainedMethod.params holds: the preset and the settings the run changed
         changed = {k: v for k, v in ckpt["settings"].items() if k not in ("preset", "epochs", "backbone", "weights",
                                                                           "finetune", "crop_px", "lr")}
-        params = {"preset": ckpt["settings"]["preset"], **{k: v for k, v in changed.items() if (k, v) not in (("seed", 0),
-                                                                                         ("rotation", "svd"))},
-                  "checkpoint": "best.pt"}
+        defaults = (("seed", 0), ("rotation", "svd"))
+        params = {"preset": ckpt["settings"]["preset"],
+                  **{k: v for k, v in changed.items() if (k, v) not in defaults}, "checkpoint": "best.pt"}
     record = new_record(MANIFEST, *SPLIT, "pose", name, label, FakePose(params, ckpt))
     oracle = recovery == "clean"
     record.update({"recovery": {"label": recovery, "name": recovery, "params": {}, "oracle": oracle},

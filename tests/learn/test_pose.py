@@ -204,6 +204,35 @@ def spec_std():
     return np.mean([0.229, 0.224, 0.225])
 
 
+def test_pose_settings_name_the_field_the_value_and_what_is_allowed():
+    from rsobench.learn.train import train_settings
+
+    for params, message in (({"stretch": "log"}, "stretch = 'log': one of sqrt, linear"),
+                            ({"channels": 2}, "channels = 2: 1 or 3"),
+                            ({"input_px": 64, "crop_px": 0}, "input_px = 64: 0 \\(the crop as is\\)"),
+                            ({"scale_jitter": 0.9}, "scale_jitter = 0.9"),
+                            ({"lr_schedule": "step"}, "lr_schedule = 'step': one of constant, cosine, onecycle")):
+        with pytest.raises(SpecError, match=message):
+            train_settings("resnet18-svd", params)
+    with pytest.raises(SpecError, match="0 with frozen features"):
+        train_settings("resnet50-svd", {"noise_jitter": 1.0})
+    assert train_settings("resnet18-svd").network_input == NetworkInput(96, 64, "sqrt", 1)
+
+
+def test_a_one_channel_stem_from_rgb_weights_responds_as_the_replicated_image():
+    from rsobench.learn.resnet import stem_weights
+
+    torch.manual_seed(0)
+    rgb, gray = PoseNet("resnet18", "svd", [], 3).eval(), PoseNet("resnet18", "svd", [], 1).eval()
+    state = {k: v for k, v in rgb.backbone.state_dict().items()}
+    gray.backbone.load_state_dict(stem_weights(state, 1))
+    gray.head.load_state_dict(rgb.head.state_dict())
+    x = torch.rand(2, 1, 64, 64)
+    with torch.no_grad():
+        torch.testing.assert_close(gray(x), rgb(x.expand(-1, 3, -1, -1)), rtol=1e-4, atol=1e-5)
+    assert gray.backbone.conv1.in_channels == 1 and stem_weights(state, 3) is state
+
+
 def test_pose_net_head_sizes_follow_the_representation():
     for rotation, size in (("svd", 9), ("6d", 6), ("quat", 4), ("euler", 3)):
         net = PoseNet("resnet18", rotation)

@@ -1,0 +1,49 @@
+"""The pose recipe's table (benchmarks/pose_recipe.py): rows aggregate their seeds."""
+
+import importlib.util
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from conftest import REPO
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("pose_recipe", REPO / "benchmarks" / "pose_recipe.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_recipe_rows_are_the_mean_and_std_over_their_seeds():
+    script = _script()
+    runs = pd.DataFrame({"row": ["lookahead"] * 3 + ["preset"] * 3, "seed": [0, 1, 2] * 2,
+                         "epochs": [20] * 3 + [50] * 3, "samples_seen": [16000] * 3 + [40000] * 3,
+                         "train_minutes": [4.0, 5.0, 6.0, 9.0, 10.0, 11.0],
+                         "mean": [0.9, 1.0, 1.1, 0.5, 0.6, 0.7], "median": [0.6, 0.7, 0.8, 0.3, 0.4, 0.5],
+                         "acc_30deg": [0.5, 0.4, 0.3, 0.7, 0.6, 0.5]})
+    reference = {"row": "nearest-train", "varies": "template", "settings": "-", "mean": 0.648, "median": 0.269,
+                 "acc_30deg": 0.77}
+    table = script.recipe_table(runs, reference)
+    assert list(table.row) == ["preset", "lookahead", "nearest-train"]           # the order of ROWS
+    preset = table.iloc[0]
+    assert (preset["mean"], preset.mean_std, preset["median"]) == pytest.approx((0.6, np.std([0.5, 0.6, 0.7],
+                                                                                             ddof=1), 0.4))
+    assert (preset.seeds, preset.epochs, preset.train_minutes) == (3, 50, pytest.approx(10.0))
+    assert table.iloc[1].settings == '{"lookahead_alpha": 0.5}'
+    text = script.recipe_markdown(table, "title", {"lr": 3e-4})
+    assert "| preset | the preset (50 epochs) | - | 3 | 50 | 40,000 | 10.0 | 0.600 | 0.100 | 0.400 | 60% |" in text
+    assert "| nearest-train | template | - | - | - | - | - | 0.648 | - | 0.269 | 77% |" in text
+
+
+def test_every_row_is_a_valid_setting_of_the_preset():
+    from rsobench.learn.train import train_settings
+
+    script = _script()
+    names = [name for name, _, _ in script.ROWS]
+    assert len(names) == len(set(names)) and names[:2] == ["preset", "epochs-20"]
+    for name, _, params in script.ROWS:
+        params, epochs, batch_size = script.row_settings(name, params)
+        settings = train_settings(script.METHOD, params, epochs, batch_size)
+        assert settings.epochs == (train_settings(script.METHOD).epochs if name == "preset" else script.ABLATION_EPOCHS)

@@ -9,8 +9,9 @@ Each row of :data:`ROWS` is a set of settings over the ``cpu`` preset of
 once per seed on the train split of ``--recovery``'s output, selected on val and scored on
 the test split. A run that is already trained and scored is reused, and a run killed half
 way resumes from its last epoch, so the same command continues an interrupted ablation.
-The runs live in their own ``--results`` and ``--checkpoints`` folders: ablation rows never
-enter the main leaderboard. The script writes
+The runs live in their own ``--results`` and ``--checkpoints`` folders, one subfolder per
+row (a row that changes only the epochs would otherwise resume the preset's run):
+ablation rows never enter the main leaderboard. The script writes
 ``<out>/<dataset_id>-<condition>-test-pose-recipe.{md,csv}``: per row the settings that
 differ from the preset, epochs, samples seen, minutes of training per model, and over the
 seeds the mean and std of the test mean angular error, the mean of the medians and of the
@@ -78,9 +79,10 @@ def run_row(name: str, params: dict, seed: int, args) -> dict:
     params, epochs, batch_size = row_settings(name, params)
     settings = train_settings(METHOD, params, epochs, batch_size, seed)
     t0 = time.perf_counter()
+    results, checkpoints = Path(args.results) / name, Path(args.checkpoints) / name      # a row's own runs
     result = train(METHOD, args.dataset, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
-                   recovery=args.recovery, out=args.checkpoints, results=args.results, progress=False)
-    evaluated = evaluate(METHOD, args.dataset, recovery=args.recovery, out=args.results,
+                   recovery=args.recovery, out=checkpoints, results=results, progress=False)
+    evaluated = evaluate(METHOD, args.dataset, recovery=args.recovery, out=results,
                          params={"checkpoint": str(result.best)}, progress=False)
     record = evaluated.record
     error, budget = record["metrics"]["angular_error"], record["checkpoint"]["budget"]
@@ -165,7 +167,7 @@ def main() -> None:
             atomic_write(runs_path, lambda tmp: runs.to_csv(tmp, index=False))
     manifest = load_manifest(args.dataset)
     condition = next(iter(manifest["conditions"]))
-    nearest = evaluate("nearest-train", args.dataset, recovery=args.recovery, out=args.results,
+    nearest = evaluate("nearest-train", args.dataset, recovery=args.recovery, out=Path(args.results) / "preset",
                        progress=False).record["metrics"]["angular_error"]
     reference = {"row": "nearest-train", "varies": "template matching (no learning)", "settings": "-",
                  "mean": nearest["mean"], "median": nearest["median"], "acc_30deg": nearest["acc_30deg"]}

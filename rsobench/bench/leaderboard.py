@@ -362,10 +362,6 @@ def _percent(value) -> str:
     return _fmt(100 * value, "{:.0f}%")
 
 
-def _method_cell(row) -> str:
-    return f"{row.method} (oracle)" if row.get("oracle") else row.method
-
-
 def pose_markdown(frame: pd.DataFrame, title: str) -> str:
     """Markdown: the paper's Tables 2 and 3 side by side, seeds pooled, with median,
     accuracy and the share of the degradation gap closed."""

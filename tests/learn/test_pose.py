@@ -74,7 +74,10 @@ def test_checkpoint_round_trip_predicts_what_validation_scored(pose_run, tiny_da
 
 
 def test_an_extended_run_resumes_to_the_same_weights(tiny_dataset, tmp_path):
-    settings = dict(epochs=3, batch_size=8, params=SMALL, results=tmp_path / "r", progress=False)
+    """With a constant lr (a cosine or one-cycle schedule depends on the number of epochs,
+    so an extended run follows another schedule than a run planned that long)."""
+    settings = dict(epochs=3, batch_size=8, params={**SMALL, "lr_schedule": "constant"}, results=tmp_path / "r",
+                    progress=False)
     whole = train("resnet18-svd", tiny_dataset, out=tmp_path / "whole", **settings)
     first = train("resnet18-svd", tiny_dataset, out=tmp_path / "parts", **{**settings, "epochs": 1})
     resumed = train("resnet18-svd", tiny_dataset, out=tmp_path / "parts", **settings)
@@ -131,7 +134,7 @@ def test_local_weights_file_is_checked_by_its_sha256_prefix(tmp_path):
 
 def test_frozen_pretrained_backbone_trains_the_head_on_cached_features(tiny_dataset, tmp_path):
     params = {"weights": "imagenet", "weights_file": _local_weights(tmp_path), "finetune": False, "crop_px": 64,
-              "jitter_px": 0, "lr": 1e-3}
+              "jitter_px": 0, "lr": 1e-3, "channels": 3}
     run = train("resnet18-svd", tiny_dataset, epochs=2, batch_size=8, params=params, out=tmp_path / "ck",
                 results=tmp_path / "r", progress=False)
     cached = sorted((tmp_path / "r").rglob("features-*.npy"))

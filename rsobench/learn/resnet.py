@@ -146,11 +146,12 @@ def network_input(images: np.ndarray, spec: NetworkInput, centres: np.ndarray | 
     if spec.crop_px:
         centres = object_centres(images) if centres is None else centres
         centres = centres if offsets is None else centres + offsets
-        if scales is None and side == spec.crop_px:
+        if scales is None:                  # one size: crop, then resample the batch at once
             x = torch.from_numpy(centred_crops(images, spec.crop_px, centres))[:, None]
+            if side != spec.crop_px:
+                x = torch.nn.functional.interpolate(x, size=(side, side), mode="area")
         else:
-            sizes = np.full(len(images), spec.crop_px) if scales is None else np.maximum(
-                np.rint(spec.crop_px * np.asarray(scales)).astype(int), 8)
+            sizes = np.maximum(np.rint(spec.crop_px * np.asarray(scales)).astype(int), 8)
             x = torch.cat([torch.nn.functional.interpolate(
                 torch.from_numpy(centred_crops(images[k:k + 1], int(size), centres[k:k + 1]))[:, None],
                 size=(side, side), mode="area" if size >= side else "bilinear")

@@ -36,6 +36,7 @@ SPLITS = ("train", "val", "test")
 ROTATION_COLUMNS = [f"r{i}{j}" for i in range(3) for j in range(3)]
 QUATERNION_COLUMNS = ["qw", "qx", "qy", "qz"]
 EULER_COLUMNS = ["euler_x", "euler_y", "euler_z"]
+SUBSET_SEED = 20241218       # the one order of the train split that every nested subset takes a prefix of
 
 
 def clean_relpath(sample_id: int) -> str:
@@ -52,6 +53,20 @@ def psf_relpath(condition: str, suffix: str = ".fits") -> str:
     """Relative path of a condition's ePSF: ``.fits`` (kernel and ePSF), ``.png`` (preview)
     or ``.npy`` (the kernel alone)."""
     return f"{PSF_DIR}/{condition}{suffix}"
+
+
+def nested_subset(count: int, size: int, field: str = "train_samples") -> np.ndarray:
+    """Positions (sorted) of the first ``size`` of ``count`` rows in one fixed random order.
+
+    Subsets of different sizes are nested (each holds every smaller one), and a learned
+    method and ``nearest-train`` given the same size see the same training images: a
+    learning curve compares like with like. ``size = 0`` means all rows.
+    """
+    if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or not 0 <= size <= count:
+        raise SpecError(field, size, f"an integer from 1 to the train split's {count} samples, or 0 for all")
+    if size == 0:
+        return np.arange(count)
+    return np.sort(np.random.default_rng(SUBSET_SEED).permutation(count)[:size])
 
 
 def require_dataset(path: str | Path) -> Path:

@@ -45,8 +45,9 @@ FEATURE_BATCH = 32
 class PoseSettings(TrainSettings):
     """A pose run: the backbone, its initial weights, the head's representation, what the
     network sees (:class:`~rsobench.learn.resnet.NetworkInput`: crop, input size,
-    stretch, stem channels) and the augmentation (shift, scale, noise), over the common
-    settings."""
+    stretch, stem channels), the augmentation (shift, scale, noise) and how many training
+    images it learns from (``train_samples``: a nested subset of the train split,
+    :func:`~rsobench.dataset.layout.nested_subset`; 0 = all), over the common settings."""
 
     backbone: str
     weights: str
@@ -60,6 +61,7 @@ class PoseSettings(TrainSettings):
     jitter_px: int
     scale_jitter: float
     noise_jitter: float
+    train_samples: int
 
     def validate(self) -> None:
         from .resnet import check_backbone
@@ -72,6 +74,7 @@ class PoseSettings(TrainSettings):
         self.network_input.validate()
         check_number("scale_jitter", self.scale_jitter, 0.0, 0.5)
         check_number("noise_jitter", self.noise_jitter, 0.0, 10.0)
+        check_number("train_samples", self.train_samples, 0, 10**9, integer=True)
         if self.frozen and (self.scale_jitter or self.noise_jitter or self.jitter_px):
             raise SpecError("jitter_px, scale_jitter, noise_jitter", [self.jitter_px, self.scale_jitter,
                                                                       self.noise_jitter],
@@ -155,12 +158,14 @@ class PoseJob:
                  device, progress: bool, recovery: str, recovery_params: dict):
         import torch
 
-        from ..dataset.layout import ROTATION_COLUMNS
+        from ..dataset.layout import ROTATION_COLUMNS, nested_subset
         from .resnet import PoseNet, backbone_weights, stem_weights
 
         self.method, self.settings, self.device = method, settings, device
         self.manifest, condition, train_rows = split_rows(folder, condition, "train")
         _, _, val_rows = split_rows(folder, condition, "val")
+        kept = nested_subset(len(train_rows), settings.train_samples)       # the learning curve's subsets
+        train_rows = train_rows.iloc[kept]
         self.condition = condition
         state, weights_info = backbone_weights(settings.backbone, settings.weights, settings.weights_file)
         train = restored_split(folder, recovery, recovery_params, "train", condition, results, progress)
@@ -188,14 +193,15 @@ class PoseJob:
             self.x_train, self.x_val = (
                 torch.from_numpy(cached_features(self.model, settings.backbone, restored, settings.network_input,
                                                  weights_info, device, progress)) for restored in (train, val))
+            self.x_train = self.x_train[kept]
         else:
             from ..methods.pose import object_centres
 
             from .resnet import network_input
 
             self.trainable = self.model
-            self.train_images = train.images
-            self.centres = object_centres(train.images)
+            self.train_images = train.images[kept]
+            self.centres = object_centres(self.train_images)
             self.x_val = network_input(val.images, settings.network_input)      # fixed: prepared once
 
     def run_dir(self, out: Path, label: str) -> Path:

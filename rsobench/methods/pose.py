@@ -89,14 +89,19 @@ class NearestTrain:
     ----------
     crop_px : int
         Side of the object-centred squares compared (0 = whole frames).
+    train_samples : int
+        Keep only this nested subset of the training images given to :meth:`fit` (the one
+        a learned method with the same ``train_samples`` sees,
+        :func:`~rsobench.dataset.layout.nested_subset`); 0 = all.
     """
 
     name = "nearest-train"
     task = "pose"
     description = "Rotation of the most similar training image (normalised cross-correlation)"
 
-    def __init__(self, crop_px: int = 96):
-        self.params = {"crop_px": check_number("crop_px", crop_px, 0, 4096, integer=True)}
+    def __init__(self, crop_px: int = 96, train_samples: int = 0):
+        self.params = {"crop_px": check_number("crop_px", crop_px, 0, 4096, integer=True),
+                       "train_samples": check_number("train_samples", train_samples, 0, 10**9, integer=True)}
         self._templates: np.ndarray | None = None
         self._rotations: np.ndarray | None = None
 
@@ -109,11 +114,16 @@ class NearestTrain:
         return flat / np.maximum(np.linalg.norm(flat, axis=1, keepdims=True), 1e-12)
 
     def fit(self, images, rotations) -> "NearestTrain":
-        """Keep the normalised templates of the training images and their rotations ``R``."""
+        """Keep the normalised templates of the training images and their rotations ``R``
+        (of the first ``train_samples`` in the nested order, when that is set)."""
+        from ..dataset.layout import nested_subset
+
         rotations = np.asarray(rotations, dtype=np.float64)
         if len(rotations) != len(images) or rotations.shape[1:] != (3, 3) or not len(rotations):
             raise SpecError("fit", f"{len(images)} images, rotations of shape {rotations.shape}",
                             "one (3, 3) rotation per training image, at least one")
+        kept = nested_subset(len(rotations), self.params["train_samples"])
+        images, rotations = np.asarray(images)[kept], rotations[kept]
         self._templates, self._rotations = self._vectors(images), rotations
         return self
 

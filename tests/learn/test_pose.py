@@ -257,6 +257,34 @@ def test_nearest_train_returns_the_rotation_of_a_copied_training_image(tiny_data
         NearestTrain().predict(images)
 
 
+def test_nested_subsets_are_nested_and_shared_by_learned_and_template_methods(tiny_dataset, tmp_path):
+    from rsobench.dataset.layout import nested_subset
+
+    small, large = nested_subset(1000, 100), nested_subset(1000, 400)
+    assert len(small) == 100 and set(small) <= set(large) and np.all(np.diff(large) > 0)
+    np.testing.assert_array_equal(nested_subset(5, 0), np.arange(5))
+    for bad in (-1, 6, 2.5, True):
+        with pytest.raises(SpecError, match="train_samples = .*an integer from 1 to the train split's 5 samples"):
+            nested_subset(5, bad)
+
+    _, _, train_rows = split_rows(tiny_dataset, "nominal", "train")
+    kept = nested_subset(len(train_rows), 6)
+    images, rotations = load_images(tiny_dataset, train_rows.degraded_path), _rotations(train_rows)
+    method = NearestTrain(train_samples=6).fit(images, rotations)
+    np.testing.assert_array_equal(method._rotations, rotations[kept])
+    record = evaluate("nearest-train", tiny_dataset, params={"train_samples": 6}, out=tmp_path / "r",
+                      progress=False).record
+    assert record["method"]["params"]["train_samples"] == 6
+
+    result = train("resnet18-svd", tiny_dataset, epochs=1, batch_size=8, params={**SMALL, "train_samples": 6},
+                   out=tmp_path / "ck", results=tmp_path / "r", progress=False)
+    checkpoint = load_checkpoint(result.best)
+    assert checkpoint["split_sizes"]["train"] == 6 and checkpoint["settings"]["train_samples"] == 6
+    with pytest.raises(SpecError, match="train_samples = 17: an integer from 1 to the train split's 16 samples"):
+        train("resnet18-svd", tiny_dataset, epochs=1, params={**SMALL, "train_samples": 17}, out=tmp_path / "ck",
+              results=tmp_path / "r", progress=False)
+
+
 def test_pose_records_on_recovery_variants_and_transfer(pose_run, tiny_dataset):
     result, out = pose_run
     results = out / "results"

@@ -176,7 +176,7 @@ def _train(args) -> int:
     result = train(args.method, args.dataset, condition=args.condition, params=parse_params(args.param),
                    epochs=args.epochs, batch_size=args.batch_size, out=args.out, device=args.device, seed=args.seed,
                    progress=not args.no_progress, results=args.results, recovery=args.recovery,
-                   recovery_params=recovery_params(args))
+                   recovery_params=recovery_params(args), noise=args.noise)
     how = "stopped early (patience)" if result.stopped_early else f"{result.epochs} epochs"
     resumed = f", resumed after epoch {result.resumed_from}" if result.resumed_from else ""
     print(f"{args.method}: {how}{resumed}; best {result.selection} {result.best_val:.4g} at epoch "
@@ -407,6 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--device", default="auto", help="auto, cpu or cuda")
     tr.add_argument("--seed", type=int, default=0, help="seed of the weights, batch order and augmentation")
     add_recovery_options(tr, "learn from")
+    tr.add_argument("--noise", default="estimated", choices=["estimated", "oracle"],
+                    help="the noise figure of the recovery that makes the inputs (evaluate with the same); "
+                         "gk-unet takes its GK-Tikhonov input's parameters from --recovery-param")
     tr.add_argument("--results", default="results",
                     help="results folder whose restored-image store gives gk-unet and the pose methods their inputs")
     tr.add_argument("--no-progress", action="store_true", help="hide the progress bars")

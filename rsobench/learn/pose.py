@@ -103,9 +103,10 @@ class PoseSettings(TrainSettings):
 
 
 def restored_split(folder: Path, recovery: str, recovery_params: dict, split: str, condition: str,
-                   results: Path, progress: bool):
+                   results: Path, progress: bool, noise: str = "estimated"):
     """A split's images as the recovery variant gives them (the store), every one usable."""
-    restored = restored_images(folder, recovery, split, condition, recovery_params, results, progress=progress)
+    restored = restored_images(folder, recovery, split, condition, recovery_params, results, noise=noise,
+                               progress=progress)
     if restored.entry["failed"]:
         raise SpecError(f"{restored.entry['label']} on {split}", f"{restored.entry['failed']} failed images",
                         "a recovery that restores every image a pose method learns from")
@@ -155,7 +156,7 @@ class PoseJob:
     log_columns = ("val_angular_error", "val_median_error", "val_acc_30deg")
 
     def __init__(self, method: str, settings: PoseSettings, folder: Path, condition: str | None, results: Path,
-                 device, progress: bool, recovery: str, recovery_params: dict):
+                 device, progress: bool, recovery: str, recovery_params: dict, noise: str = "estimated"):
         import torch
 
         from ..dataset.layout import ROTATION_COLUMNS, nested_subset
@@ -168,8 +169,8 @@ class PoseJob:
         train_rows = train_rows.iloc[kept]
         self.condition = condition
         state, weights_info = backbone_weights(settings.backbone, settings.weights, settings.weights_file)
-        train = restored_split(folder, recovery, recovery_params, "train", condition, results, progress)
-        val = restored_split(folder, recovery, recovery_params, "val", condition, results, progress)
+        train = restored_split(folder, recovery, recovery_params, "train", condition, results, progress, noise)
+        val = restored_split(folder, recovery, recovery_params, "val", condition, results, progress, noise)
         self.recovery_label = train.entry["label"]
         self.model_config = {"backbone": settings.backbone, "rotation": settings.rotation, "head": settings.head,
                              "channels": settings.channels}

@@ -25,7 +25,7 @@ import numpy as np
 from ..dataset.layout import load_images
 from ..errors import SpecError, check_number
 from ..methods.pose import object_centres
-from ..methods.store import restored_images, split_rows
+from ..methods.store import method_label, restored_images, split_rows
 from .trained import TrainedMethod
 from .train import TrainSettings, seeded_model
 
@@ -105,14 +105,17 @@ def evaluate_loss(model, inputs: np.ndarray, targets: np.ndarray, device, batch_
     return float(errors.mean()), float(np.mean(10 * np.log10(1.0 / np.maximum(errors, 1e-30))))
 
 
-def training_inputs(method: str, folder: Path, rows, split: str, condition: str, results: Path, progress: bool):
+def training_inputs(method: str, folder: Path, rows, split: str, condition: str, results: Path, progress: bool,
+                    upstream_params: dict | None = None, noise: str = "estimated"):
     """The training inputs of a split: degraded images (unet) or their GK restorations
-    from the store (gk-unet), and a description for the checkpoint."""
+    from the store (gk-unet, with ``upstream_params`` over its defaults and the store's
+    ``noise``), and a description for the checkpoint."""
     upstream = UPSTREAM[method]
     if upstream is None:
         return load_images(folder, rows.degraded_path), {"recovery": "none", "label": "none", "params": {}}
     name, params = upstream
-    restored = restored_images(folder, name, split, condition, params, results, progress=progress)
+    restored = restored_images(folder, name, split, condition, {**params, **(upstream_params or {})}, results,
+                               noise=noise, progress=progress)
     if restored.entry["failed"]:
         raise SpecError(f"{name} on {split}", f"{restored.entry['failed']} failed images",
                         "a recovery that restores every training image")
@@ -128,21 +131,26 @@ class RecoveryJob:
     log_columns = ("val_loss", "val_psnr")
 
     def __init__(self, method: str, settings: UNetSettings, folder: Path, condition: str | None, results: Path,
-                 device, progress: bool, recovery: str, recovery_params: dict):
+                 device, progress: bool, recovery: str, recovery_params: dict, noise: str = "estimated"):
         import torch
 
         from .unet import UNet
 
-        if recovery != "none" or recovery_params:
+        if recovery != "none":
             raise SpecError("--recovery", recovery, f"none: {method} learns from "
-                                                    + ("GK-Tikhonov(10) restorations" if UPSTREAM[method]
+                                                    + ("GK-Tikhonov(10) restorations (set its parameters with "
+                                                       "--recovery-param)" if UPSTREAM[method]
                                                        else "the degraded images"))
+        if recovery_params and not UPSTREAM[method]:
+            raise SpecError("--recovery-param", recovery_params, f"none: {method} learns from the degraded images")
         self.method, self.settings, self.device = method, settings, device
         self.manifest, condition, train_rows = split_rows(folder, condition, "train")
         _, _, val_rows = split_rows(folder, condition, "val")
         self.condition = condition
-        train_x, input_info = training_inputs(method, folder, train_rows, "train", condition, results, progress)
-        self.val_x, _ = training_inputs(method, folder, val_rows, "val", condition, results, progress)
+        inputs = dict(results=results, progress=progress, upstream_params=recovery_params, noise=noise)
+        train_x, input_info = training_inputs(method, folder, train_rows, "train", condition, **inputs)
+        self.val_x, _ = training_inputs(method, folder, val_rows, "val", condition, **inputs)
+        self.input_label = input_info["label"]
         train_y = load_images(folder, train_rows.clean_path)
         self.val_y = load_images(folder, val_rows.clean_path)
         self.centroids = object_centres(train_y)     # on the clean images: sky 0, no threshold
@@ -157,7 +165,11 @@ class RecoveryJob:
         self.model_config = settings.model_config().to_dict()
 
     def run_dir(self, out: Path, label: str) -> Path:
-        return out / self.manifest["dataset_id"] / self.condition / label
+        """``<dataset>/<condition>/<label>``, with ``-on-<input label>`` for a gk-unet whose
+        GK input is not the default's (other parameters or noise figure)."""
+        default = (None, "none", method_label(*UPSTREAM[self.method]) if UPSTREAM[self.method] else None)
+        suffix = "" if self.input_label in default else f"-on-{self.input_label}"
+        return out / self.manifest["dataset_id"] / self.condition / f"{label}{suffix}"
 
     def batches(self, generator):
         import torch

@@ -200,7 +200,7 @@ def seeded_model(build, seed: int):
 def train(method: str, dataset: str | Path, condition: str | None = None, params: dict | None = None,
           epochs: int | None = None, batch_size: int | None = None, out: str | Path = "checkpoints",
           device: str = "auto", seed: int = 0, progress: bool = True, results: str | Path = "results",
-          recovery: str = "none", recovery_params: dict | None = None) -> TrainResult:
+          recovery: str = "none", recovery_params: dict | None = None, noise: str = "estimated") -> TrainResult:
     """Train a learned method on a dataset's train split, selecting on val.
 
     Parameters
@@ -224,11 +224,19 @@ def train(method: str, dataset: str | Path, condition: str | None = None, params
         their inputs.
     recovery, recovery_params : str, dict
         Pose methods: the recovery method whose output they learn from (``none``: the
-        degraded images).
+        degraded images). ``gk-unet``: ``recovery_params`` are those of its
+        Golub-Kahan-Tikhonov input (default ``iterations = 10``).
+    noise : {"estimated", "oracle"}
+        The noise figure of the recovery that makes the training inputs (the store's
+        ``noise``; evaluate the run with the same).
     """
+    from ..methods.store import NOISE_MODES
+
+    if noise not in NOISE_MODES:
+        raise SpecError("--noise", noise, f"one of {', '.join(NOISE_MODES)}")
     settings = train_settings(method, params, epochs, batch_size, seed)
     job = job_class(method)(method, settings, Path(dataset), condition, Path(results), resolve_device(device),
-                            progress, recovery, dict(recovery_params or {}))
+                            progress, recovery, dict(recovery_params or {}), noise)
     return fit(job, job.run_dir(Path(out), run_label(method, settings)), progress)
 
 

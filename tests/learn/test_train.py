@@ -154,6 +154,17 @@ def test_gk_unet_trains_on_stored_gk_restorations(tiny_dataset, tmp_path):
                       progress=False).record
     assert record["method"]["label"] == result.folder.name and record["failed"] == 0     # gk-unet-cpu-<hash>
 
+    paper = train("gk-unet", tiny_dataset, epochs=1, params={"crop_px": 32}, recovery_params={"iterations": 3},
+                  noise="oracle", out=tmp_path / "ck", results=tmp_path / "results", progress=False)
+    checkpoint = load_checkpoint(paper.best, method="gk-unet")
+    assert checkpoint["input"]["params"]["iterations"] == 3 and checkpoint["input"]["label"].endswith("-oracle-noise")
+    assert paper.folder.name == f"{result.folder.name}-on-{checkpoint['input']['label']}"    # beside, not over it
+    with pytest.raises(SpecError, match="--recovery-param = .*none: unet learns from the degraded images"):
+        train("unet", tiny_dataset, epochs=1, recovery_params={"iterations": 3}, out=tmp_path / "ck",
+              results=tmp_path / "results", progress=False)
+    with pytest.raises(SpecError, match="--noise = 'true': one of estimated, oracle"):
+        train("unet", tiny_dataset, epochs=1, noise="true", out=tmp_path / "ck", progress=False)
+
 
 def test_learning_rate_schedules_depend_on_the_step_alone():
     from rsobench.learn.train import scheduled_lr, train_settings

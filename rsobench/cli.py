@@ -7,7 +7,6 @@ no traceback), 130 interrupted.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
@@ -17,46 +16,9 @@ from .errors import RsobenchError, SpecError
 DEFAULT_SPEC = "iss-small"
 
 
-def spec_search_path() -> list[Path]:
-    """Folders searched for ``<name>.toml`` before the shipped specs, when ``--spec`` is a name.
-
-    The folders in ``$RSOBENCH_SPECS`` (separated by ``os.pathsep``), then ``./datasets``.
-    """
-    folders = [Path(p) for p in os.environ.get("RSOBENCH_SPECS", "").split(os.pathsep) if p]
-    folders.append(Path.cwd() / "datasets")
-    return folders
-
-
-def find_spec(name_or_path: str) -> Path:
-    """Resolve ``--spec``: a TOML file path, or a spec name (``iss-small``).
-
-    A name is looked up in :func:`spec_search_path`, then among the shipped specs.
-
-    Raises
-    ------
-    SpecError
-        When it is neither a file nor a known name; the error lists the names.
-    """
-    from .config import shipped_file, shipped_names
-
-    path = Path(name_or_path)
-    if path.is_file():
-        return path
-    for folder in spec_search_path():
-        candidate = folder / f"{name_or_path}.toml"
-        if candidate.is_file():
-            return candidate
-    shipped = shipped_names("datasets")
-    if name_or_path in shipped:
-        return shipped_file("datasets", name_or_path)
-    found = {p.stem for f in spec_search_path() if f.is_dir() for p in f.glob("*.toml")}
-    names = sorted(found | set(shipped))
-    raise SpecError("--spec", name_or_path, f"a TOML file or a shipped spec name ({', '.join(names) or 'none found'})")
-
-
 def _generate(args) -> int:
     from .dataset.generate import generate
-    from .dataset.spec import load_spec
+    from .dataset.spec import find_spec, load_spec
     from .dataset.verify import dataset_card
 
     spec = load_spec(find_spec(args.spec))
@@ -91,7 +53,7 @@ def _preview(args) -> int:
 
 def _psf_simulate(args) -> int:
     from .sim.stars import simulate_star_frames
-    from .dataset.spec import load_spec
+    from .dataset.spec import find_spec, load_spec
 
     spec = load_spec(find_spec(args.spec))
     condition = spec.condition(args.condition) if args.condition else spec.conditions[0]

@@ -161,7 +161,7 @@ def test_registry_baseline_params():
 
 
 def test_find_spec_uses_shipped_specs(tmp_path, monkeypatch):
-    from rsobench.cli import find_spec
+    from rsobench.dataset.spec import find_spec
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("RSOBENCH_SPECS", raising=False)

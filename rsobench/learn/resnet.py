@@ -188,6 +188,13 @@ def _official(backbone: str):
     return getattr(getattr(torchvision.models, enum_name), member)
 
 
+def cached_imagenet_weights(backbone: str) -> Path | None:
+    """torchvision's ImageNet weights file of ``backbone`` in torch's cache, if it is there
+    (nothing is downloaded)."""
+    path = Path(torch.hub.get_dir()) / "checkpoints" / Path(_official(backbone).url).name
+    return path if path.is_file() else None
+
+
 def backbone_weights(backbone: str, weights: str, weights_file: str = "") -> tuple[dict | None, dict]:
     """The initial backbone state dict (None for random initialisation) and where it came from.
 

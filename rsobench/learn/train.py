@@ -264,7 +264,7 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
     resumed_from = 0
     if last_path.exists():
         previous = load_checkpoint(last_path, "checkpoint", job.method)
-        _check_resumable(previous, job.provenance, settings, last_path)
+        _check_resumable(previous, job.provenance, settings, last_path, job.method)
         job.model.load_state_dict(previous["model_state"])
         optimizer.load_state_dict(previous["optimizer_state"])
         state = {k: previous[k] for k in state}
@@ -330,10 +330,14 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                        state["best_val"], state["stale_epochs"] >= settings.patience, resumed_from)
 
 
-def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, path: Path) -> None:
-    """A ``last.pt`` must be of this very run (dataset, condition, inputs, settings)."""
+def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, path: Path, method: str) -> None:
+    """A ``last.pt`` must be of this very run (dataset, condition, inputs, settings). A
+    setting that the checkpoint predates counts as the preset's default (what the run did
+    before the setting existed)."""
     same_data = all(previous.get(k) == v for k, v in provenance.items() if k != "method")
-    same_settings = {k: v for k, v in previous.get("settings", {}).items() if k != "epochs"} == settings.identity()
+    defaults = asdict(train_settings(method, {"preset": settings.preset}, seed=settings.seed))
+    ran = {**defaults, **previous.get("settings", {})}
+    same_settings = {k: v for k, v in ran.items() if k != "epochs"} == settings.identity()
     if not same_data or not same_settings:
         raise SpecError("--out", str(path.parent), "a folder without another run's checkpoint: this last.pt is of "
                                                    "other data or settings; remove it or choose another --out")

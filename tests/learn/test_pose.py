@@ -17,7 +17,7 @@ from rsobench.bench.metrics import angular_error
 from rsobench.dataset.layout import ROTATION_COLUMNS, load_images
 from rsobench.errors import SpecError
 from rsobench.files import sha256_file
-from rsobench.learn.checkpoint import load_checkpoint
+from rsobench.learn.checkpoint import load_checkpoint, save_checkpoint
 from rsobench.learn.pose import ResNetPose
 from rsobench.learn.resnet import NetworkInput, PoseNet, backbone_weights, network_input
 from rsobench.learn.train import train
@@ -280,6 +280,12 @@ def test_nested_subsets_are_nested_and_shared_by_learned_and_template_methods(ti
                    out=tmp_path / "ck", results=tmp_path / "r", progress=False)
     checkpoint = load_checkpoint(result.best)
     assert checkpoint["split_sizes"]["train"] == 6 and checkpoint["settings"]["train_samples"] == 6
+    whole = dict(epochs=1, batch_size=8, params=SMALL, out=tmp_path / "ck2", results=tmp_path / "r", progress=False)
+    last = train("resnet18-svd", tiny_dataset, **whole).last
+    older = load_checkpoint(last)
+    del older["settings"]["train_samples"]              # a run from before the setting existed
+    save_checkpoint(last, older)
+    assert train("resnet18-svd", tiny_dataset, **whole).resumed_from == 1     # counts as train_samples = 0
     with pytest.raises(SpecError, match="train_samples = 17: an integer from 1 to the train split's 16 samples"):
         train("resnet18-svd", tiny_dataset, epochs=1, params={**SMALL, "train_samples": 17}, out=tmp_path / "ck",
               results=tmp_path / "r", progress=False)

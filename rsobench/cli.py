@@ -217,6 +217,16 @@ def _leaderboard(args) -> int:
     return 0
 
 
+def _reproduce(args) -> int:
+    from .bench.reproduce import PROTOCOL_NAMES, reproduce
+
+    protocols = PROTOCOL_NAMES if args.protocol == "both" else (args.protocol,)
+    reproduce(protocols, seeds=args.seeds, device=args.device, data=args.data, results=args.results,
+              checkpoints=args.checkpoints, out=args.out, grid=args.grid, plan_only=args.plan,
+              progress=not args.no_progress)
+    return 0
+
+
 def format_param(value) -> str:
     """A parameter value as ``--param`` reads it back (TOML: ``true``, ``1.01``, ``float32``)."""
     import json
@@ -409,6 +419,27 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--results", default="results", help="folder of records written by evaluate")
     lb.add_argument("--out", default="leaderboard", help="folder for tables, plots and copied records")
     lb.set_defaults(run=_leaderboard)
+
+    rp = sub.add_parser("reproduce", formatter_class=fmt,
+                        help="run the paper's study under its protocol and a valid one, and write the findings",
+                        description="Render the paper's 24^3 Euler grid (iss-paper-random: the paper's random split; "
+                                    "iss-paper: grouped), score every recovery row, train and score the pose recipe "
+                                    "on each recovery variant and the clean oracle for every seed, nearest-train, "
+                                    "the representation ablation and a learning curve, then write the tables and "
+                                    "REPORT.md (which of the paper's claims survive). Prints its plan first; the "
+                                    "same command resumes after Ctrl-C (see docs/reproduce.md).")
+    rp.add_argument("--protocol", default="both", choices=["paper", "rsobench", "both"],
+                    help="paper: random split, GK(3), true noise; rsobench: grouped split, estimated noise")
+    rp.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 of every learned pose row")
+    rp.add_argument("--device", default="auto", help="auto, cpu or cuda (cuda also runs the paper's U-Net preset)")
+    rp.add_argument("--grid", type=int, default=24, help="Euler steps per axis (the paper's 24; 12: the quick path)")
+    rp.add_argument("--data", default="data", help="parent folder of the datasets")
+    rp.add_argument("--results", default="results-paper", help="records, the restored-image store and the ledger")
+    rp.add_argument("--checkpoints", default="checkpoints-paper", help="training runs")
+    rp.add_argument("--out", default="leaderboard/paper", help="tables, figures and REPORT.md")
+    rp.add_argument("--plan", action="store_true", help="print the plan (stages, done, estimates) and stop")
+    rp.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    rp.set_defaults(run=_reproduce)
 
     pre = sub.add_parser("preview", formatter_class=fmt, help="write a PNG grid of clean and degraded pairs")
     pre.add_argument("path", help="dataset folder")

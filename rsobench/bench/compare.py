@@ -49,18 +49,18 @@ class PairedDifference:
         return "no measurable difference"
 
 
-def error_matrix(samples: list[pd.DataFrame], sample_ids: np.ndarray) -> np.ndarray:
-    """(seeds, images) angular errors of a row's per-sample tables at ``sample_ids``."""
-    return np.stack([frame.set_index("sample_id").angular_error.reindex(sample_ids).to_numpy(np.float64)
+def error_matrix(samples: list[pd.DataFrame], sample_ids: np.ndarray, column: str = "angular_error") -> np.ndarray:
+    """(seeds, images) errors (``column``) of a row's per-sample tables at ``sample_ids``."""
+    return np.stack([frame.set_index("sample_id")[column].reindex(sample_ids).to_numpy(np.float64)
                      for frame in samples])
 
 
-def shared_images(*rows: list[pd.DataFrame]) -> np.ndarray:
-    """Sample ids that every table of every row scored (no failure)."""
+def shared_images(*rows: list[pd.DataFrame], column: str = "angular_error") -> np.ndarray:
+    """Sample ids that every table of every row scored (a finite ``column``)."""
     ids = None
     for frames in rows:
         for frame in frames:
-            ok = set(frame.sample_id[np.isfinite(frame.angular_error.to_numpy(np.float64))])
+            ok = set(frame.sample_id[np.isfinite(frame[column].to_numpy(np.float64))])
             ids = ok if ids is None else ids & ok
     return np.array(sorted(ids or ()), dtype=np.int64)
 
@@ -96,3 +96,22 @@ def paired_difference(variant: np.ndarray, reference: np.ndarray, replicates: in
     low, high = np.quantile(stats, [alpha, 1 - alpha])
     return PairedDifference(float(variant.mean() - reference.mean()), float(low), float(high), n,
                             variant.shape[0], reference.shape[0])
+
+
+def unpaired_difference(variant: np.ndarray, reference: np.ndarray, replicates: int = REPLICATES,
+                        confidence: float = CONFIDENCE, seed: int = SEED) -> PairedDifference:
+    """``mean(variant) - mean(reference)`` of two independent samples (other test images:
+    two protocols' splits) with scipy's percentile bootstrap interval, each sample
+    resampled on its own; ``images`` counts the variant's values."""
+    from scipy.stats import bootstrap
+
+    variant, reference = (np.asarray(a, dtype=np.float64).ravel() for a in (variant, reference))
+    variant, reference = variant[np.isfinite(variant)], reference[np.isfinite(reference)]
+    if len(variant) < 2 or len(reference) < 2:
+        raise ValueError(f"two samples of at least 2 values, got {len(variant)} and {len(reference)}")
+    result = bootstrap((variant, reference), lambda a, b, axis=-1: a.mean(axis=axis) - b.mean(axis=axis),
+                       n_resamples=replicates, confidence_level=confidence, method="percentile",
+                       random_state=np.random.default_rng(seed), vectorized=True)
+    interval = result.confidence_interval
+    return PairedDifference(float(variant.mean() - reference.mean()), float(interval.low), float(interval.high),
+                            len(variant), 1, 1)

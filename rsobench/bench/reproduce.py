@@ -154,7 +154,7 @@ def protocol_spec(protocol: str, grid: int = PAPER_GRID):
     from ..dataset.spec import find_spec, load_spec
 
     if protocol not in PROTOCOLS:
-        raise SpecError("--protocol", protocol, f"one of {', '.join(PROTOCOLS)}, or both")
+        raise SpecError("--protocol", protocol, f"one of {', '.join(PROTOCOLS)}")
     if isinstance(grid, bool) or not isinstance(grid, int) or not 2 <= grid <= 360:
         raise SpecError("--grid", grid, "an integer from 2 to 360 (the paper's is 24)")
     spec = load_spec(find_spec(PROTOCOLS[protocol].spec))
@@ -271,7 +271,7 @@ class Plan:
             params = dict(proto.gk_params) if method == "gk-tikhonov" else {}
             self.add(_key(protocol, "restore", method, _label(params)), "restore", protocol,
                      f"{method}{f' [{_label(params)}]' if params else ''} on test", sizes["test"], "images",
-                     f"restore:{method}", lambda m=method, q=params: self._evaluate(protocol, m, None, q, {}))
+                     f"restore:{method}", lambda m=method, q=params: self._evaluate(protocol, m, None, {}, q))
         presets = ["cpu", "paper"] if cuda else ["cpu"]
         for preset in presets:
             for method in UNETS:
@@ -287,8 +287,8 @@ class Plan:
                 self.add(_key(protocol, "restore", name), "restore", protocol, f"{name} on test", sizes["test"],
                          "images", f"restore:{method}",
                          lambda n=name, m=method: self._evaluate(
-                             protocol, m, None, {"checkpoint": self.ledger.outputs(_key(protocol, "train", n))
-                                                 ["checkpoint"]}, {}))
+                             protocol, m, None, {}, {"checkpoint": self.ledger.outputs(_key(protocol, "train", n))
+                                                     ["checkpoint"]}))
 
     def _pose(self, protocol: str, variant: str, extra: dict | None = None, nearest: bool = True,
               train_samples: int = 0) -> None:
@@ -483,7 +483,7 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
     start = time.perf_counter()
     for name in protocols:
         if name not in PROTOCOLS:
-            raise SpecError("--protocol", name, f"one of {', '.join(PROTOCOLS)}, or both")
+            raise SpecError("--protocol", name, f"one of {', '.join(PROTOCOLS)}")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or not 1 <= seeds <= 100:
         raise SpecError("--seeds", seeds, "an integer from 1 to 100 (seeds 0 .. N-1)")
     resolve_device(device)
@@ -535,4 +535,4 @@ def write_report(plan: Plan) -> Path:
     if "rsobench" in plan.specs:
         write_learning_curve(plan.results, plan.out, plan.specs["rsobench"].dataset_id)
     return write_findings(plan.results, plan.out, {p: plan.specs[p].dataset_id for p in plan.specs},
-                          plan.ledger.entries, plan.not_run)
+                          plan.ledger.entries, plan.not_run, {p: plan.folder(p) for p in plan.specs})

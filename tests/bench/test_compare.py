@@ -80,3 +80,18 @@ def test_shared_images_skip_failures_and_matrices_follow_the_ids():
     assert list(ids) == [1, 3]
     np.testing.assert_array_equal(error_matrix([a, b], ids), [[0.1, 0.3], [1.0, 3.0]])
     assert PairedDifference(0.0, -1.0, 1.0, 2, 1, 1).verdict == "no measurable difference"
+
+
+def test_unpaired_interval_follows_the_standard_error_of_two_independent_means():
+    from rsobench.bench.compare import unpaired_difference
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(1.0, 1.0, 400), rng.normal(0.0, 2.0, 900)
+    diff = unpaired_difference(a, b)
+    se = np.sqrt(a.var(ddof=1) / len(a) + b.var(ddof=1) / len(b))
+    assert diff.mean == pytest.approx(a.mean() - b.mean())
+    assert diff.high - diff.low == pytest.approx(2 * 1.96 * se, rel=0.1)
+    assert diff.verdict == "hurts" and unpaired_difference(b, a).verdict == "helps"
+    assert unpaired_difference(a, a + rng.normal(0, 1e-3, a.shape)).verdict == "no measurable difference"
+    with pytest.raises(ValueError, match="at least 2 values"):
+        unpaired_difference(a[:1], b)

@@ -1,0 +1,103 @@
+"""rsobench reproduce end to end on the tiny grid under both protocols: the plan, the
+stages, the report, the learning curve, a resumed run that recomputes nothing, and the
+leakage figure against a direct count."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+
+from rsobench.bench.findings import leakage
+from rsobench.bench.reproduce import protocol_spec, reproduce
+from rsobench.dataset.layout import ROTATION_COLUMNS, load_index
+from rsobench.dataset.spec import spec_from_dict
+from rsobench.errors import SpecError
+
+from conftest import spec_dict
+
+TINY = dict(seeds=1, device="cpu", progress=False, curve_sizes=(6,), pose_samples=16, unet_samples=16)
+
+
+def tiny_specs() -> dict:
+    """The tiny grid under each protocol's split (same renders as iss-tiny)."""
+    grouped, random = spec_dict(), spec_dict()
+    grouped["name"], random["name"] = "iss-tiny-grouped", "iss-tiny-random"
+    random["splits"]["method"] = "random"
+    return {"paper": spec_from_dict(random), "rsobench": spec_from_dict(grouped)}
+
+
+@pytest.fixture(scope="module")
+def run(tiny_dataset, tmp_path_factory):
+    root = tmp_path_factory.mktemp("reproduce")
+    shutil.copytree(tiny_dataset, root / "data" / tiny_dataset.name)     # its renders are reused
+    folders = dict(data=root / "data", results=root / "results", checkpoints=root / "ck", out=root / "board")
+    lines: list[str] = []
+    result = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda text: lines.extend(text.splitlines()),
+                       **folders, **TINY)
+    return result, folders, lines
+
+
+def test_the_plan_comes_first_and_every_stage_runs(run):
+    result, folders, lines = run
+    assert lines[0].startswith("rsobench reproduce: paper, rsobench; seeds 0; device cpu; 0 of ")
+    assert any("dataset iss-tiny-random-1.0.0 (the renders reused)" in line for line in lines[:5])
+    assert any(line.startswith("  to do: ") for line in lines) and any("not run here: resnet50-svd" in line
+                                                                       for line in lines)
+    keys = set(result.ran)
+    assert {"paper/restore/gk-tikhonov/iterations=3", "rsobench/restore/gk-tikhonov", "paper/train/gk-unet",
+            "rsobench/train/resnet18-svd/none/rotation=euler/seed0",
+            "rsobench/evaluate/nearest-train/none/train_samples=6"} <= keys
+    best_curve = [k for k in keys if "train_samples=6" in k and "/none/" not in k]
+    assert best_curve, "the learning curve on the best variant, planned once the variants were scored"
+    assert not result.reused and result.report == folders["out"] / "REPORT.md"
+
+
+def test_the_report_has_every_claim_and_the_paper_protocol_is_the_papers(run):
+    result, folders, _ = run
+    report = result.report.read_text()
+    rows = [line for line in report.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
+    assert [int(line.split("|")[1]) for line in rows] == list(range(1, 11))
+    assert "Table 1" in report and "Table 3" in report and "## Stage times (measured)" in report
+    board = folders["out"]
+    assert (board / "iss-tiny-random-1.0.0-nominal-test-recovery.md").is_file()
+    assert (board / "iss-tiny-grouped-1.0.0-nominal-test-pose.md").is_file()
+    assert (board / "iss-tiny-grouped-1.0.0-nominal-test-pose-learning-curve.md").is_file()
+    paper_gk = (board / "iss-tiny-random-1.0.0-nominal-test-recovery.md").read_text()
+    assert "-oracle-noise" in paper_gk          # the paper protocol's recoveries get the true noise figure
+
+
+def test_a_resumed_run_recomputes_nothing_and_a_lost_output_only_its_stage(run):
+    result, folders, _ = run
+    again = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda line: None, **folders, **TINY)
+    assert again.ran == [] and len(again.reused) == len(result.ran)
+    ledger = (folders["results"] / "reproduce-ledger.json").read_text()
+    record = next((folders["results"] / "iss-tiny-grouped-1.0.0").rglob("pose/none/nearest-train.json"))
+    record.unlink()
+    third = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda line: None, **folders, **TINY)
+    assert third.ran == ["rsobench/evaluate/nearest-train/none"] and record.is_file()
+    assert len(ledger) > 1000
+
+
+def test_the_leakage_figure_equals_a_direct_count(run):
+    _, folders, _ = run
+    for name, expect_leak in (("iss-tiny-random-1.0.0", True), ("iss-tiny-grouped-1.0.0", False)):
+        index = load_index(folders["data"] / name, "nominal")
+        train = index[index.split == "train"][ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)
+        test = index[index.split == "test"][ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3)
+        seen = [any(np.allclose(r, t, atol=1e-6) for t in train) for r in test]
+        assert leakage(folders["data"] / name) == pytest.approx(np.mean(seen))
+        assert (np.mean(seen) > 0) == expect_leak
+
+
+def test_bad_options_are_refused_before_any_work(tmp_path):
+    with pytest.raises(SpecError, match="--protocol = 'both': one of paper, rsobench"):
+        reproduce(("both",), data=tmp_path, results=tmp_path, echo=lambda line: None)
+    with pytest.raises(SpecError, match="--seeds = 0: an integer from 1 to 100"):
+        reproduce(seeds=0, data=tmp_path, results=tmp_path, echo=lambda line: None)
+    with pytest.raises(SpecError, match="--grid = 1: an integer from 2 to 360"):
+        protocol_spec("rsobench", 1)
+    quick = protocol_spec("paper", 12)
+    assert quick.name == "iss-paper-random-grid12" and quick.orientations.steps == (12, 12, 12)
+    assert quick.render_sha256() == protocol_spec("rsobench", 12).render_sha256()     # rendered once

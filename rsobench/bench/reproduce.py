@@ -252,7 +252,9 @@ class Plan:
         spec = self.specs[protocol]
         n = frames(spec)
         render = spec.render_sha256()
-        shared = render in rendered or any(_renders_of(p) == render for p in self.data.glob("*/manifest.json"))
+        own = self.folder(protocol)
+        shared = render in rendered or any(_renders_of(p) == render for p in self.data.glob("*/manifest.json")
+                                           if p.parent != own)
         rendered.add(render)
         units, rate = (n, "degrade") if shared else (n, "render")
 
@@ -453,8 +455,8 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
               data: str | Path = "data", results: str | Path = "results-paper",
               checkpoints: str | Path = "checkpoints-paper", out: str | Path = "leaderboard/paper",
               grid: int = PAPER_GRID, specs: dict | None = None, plan_only: bool = False, progress: bool = True,
-              curve_sizes: tuple[int, ...] = CURVE_SIZES, pose_samples: int = POSE_SAMPLES,
-              unet_samples: int = UNET_SAMPLES, echo: Callable[[str], None] = print) -> ReproduceResult:
+              curve_sizes: tuple[int, ...] = CURVE_SIZES, pose_samples: int | None = None,
+              unet_samples: int | None = None, echo: Callable[[str], None] = print) -> ReproduceResult:
     """Run (or resume) the paper's study under ``protocols``, then write the report.
 
     Parameters
@@ -473,8 +475,10 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         Print the plan and stop.
     curve_sizes : tuple of int
         The learning curve's nested train subsets (besides the whole split).
-    pose_samples, unet_samples : int
-        Training budgets in samples (epochs = budget / train size, at least 1).
+    pose_samples, unet_samples : int, optional
+        Training budgets in samples (epochs = budget / train size, at least 1). By default
+        :data:`POSE_SAMPLES` and :data:`UNET_SAMPLES` on the paper's grid, scaled by the
+        grid's frames on a smaller one (the quick path trains as many epochs).
     echo : callable
         Where the plan and the progress lines go.
     """
@@ -488,6 +492,9 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         raise SpecError("--seeds", seeds, "an integer from 1 to 100 (seeds 0 .. N-1)")
     resolve_device(device)
     specs = {p: (specs or {}).get(p) or protocol_spec(p, grid) for p in protocols}
+    scale = min(1.0, max(frames(s) for s in specs.values()) / PAPER_GRID ** 3)
+    pose_samples = pose_samples or max(1, round(POSE_SAMPLES * scale))
+    unet_samples = unet_samples or max(1, round(UNET_SAMPLES * scale))
     plan = Plan(specs, list(range(seeds)), device, Path(data), Path(results), Path(checkpoints), Path(out), progress,
                 tuple(curve_sizes), pose_samples, unet_samples).build()
     echo(plan.text())
@@ -499,6 +506,9 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         todo = [s for s in plan.stages if not s.done]
         if not todo:
             break
+        again = [s.key for s in todo if s.key in result.ran]
+        if again:          # a stage whose outputs vanished as it finished: stop rather than loop
+            raise RuntimeError(f"reproduce: stage {again[0]} ran but its outputs are missing")
         total_left = sum(plan.estimate(s) for s in todo)
         for i, stage in enumerate(todo, 1):
             t0 = time.perf_counter()

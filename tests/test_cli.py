@@ -90,3 +90,12 @@ def test_param_without_equals_and_an_empty_leaderboard(tiny_dataset, tmp_path):
 def test_version():
     run = _cli("--version")
     assert run.returncode == 0 and run.stdout.strip() == f"rsobench {rsobench.__version__}"
+
+
+def test_reproduce_prints_its_plan_and_refuses_a_bad_grid(tmp_path):
+    plan = _cli("reproduce", "--plan", "--grid", "12", "--seeds", "1", "--device", "cpu", "--data", str(tmp_path),
+                "--results", str(tmp_path / "results"))
+    assert plan.returncode == 0, plan.stderr
+    assert "dataset iss-paper-random-grid12-1.0.0" in plan.stdout and "(the renders reused)" in plan.stdout
+    assert "to do: " in plan.stdout and not (tmp_path / "results").exists()       # a plan does nothing
+    _one_line_error(_cli("reproduce", "--plan", "--grid", "1", "--data", str(tmp_path)), "--grid", "2 to 360")

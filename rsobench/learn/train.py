@@ -319,8 +319,8 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                           "settings": asdict(settings),
                           "versions": {"rsobench": __version__, "torch": str(torch.__version__)},
                           "device": str(device)}
-            if improved:
-                save_checkpoint(best_path, checkpoint)
+            if improved:           # for inference: the optimiser's state (2/3 of a ResNet's file) stays in last.pt
+                save_checkpoint(best_path, {k: v for k, v in checkpoint.items() if k != "optimizer_state"})
             save_checkpoint(last_path, checkpoint)
             _write_log(log_path, ("epoch", "train_loss", *job.log_columns, "seconds"), state["val_curve"])
     finally:

@@ -41,6 +41,7 @@ from rsobench.learn.train import run_label, train, train_settings
 # are rows even where they lose: Lookahead (k = 6, alpha = 0.5), a constant lr, the 384-96
 # head, a 3-channel stem (ImageNet's).
 ABLATION_EPOCHS = 20
+EVALUATION_PARAMS = ("tta_shift_px",)     # settings of the method at test time, not of its training
 ROWS = [
     ("preset", "the preset (50 epochs)", {}),
     ("epochs-20", "budget: 20 epochs (the reference of every row below)", {}),
@@ -62,34 +63,43 @@ ROWS = [
     ("rotation-6d", "rotation head: 6D (Gram-Schmidt)", {"rotation": "6d"}),
     ("rotation-quat", "rotation head: quaternion", {"rotation": "quat"}),
     ("rotation-euler", "rotation head: XYZ Euler angles (the paper's suspect)", {"rotation": "euler"}),
+    ("no-tta", "prediction: the crop alone (the preset's runs)", {"tta_shift_px": 0}),
+    ("tta-4", "prediction: the mean over the crop and its shifts by 4 px (the preset's runs)", {"tta_shift_px": 4}),
 ]
 DEFAULT_SEEDS = (0, 1, 2)
 METHOD = "resnet18-svd"
 
 
-def row_settings(name: str, params: dict) -> tuple[dict, int | None, int | None]:
-    """(params, epochs, batch_size) of a row for :func:`rsobench.learn.train.train`."""
+def row_settings(name: str, params: dict) -> tuple[dict, int | None, int | None, dict]:
+    """(params, epochs, batch_size, evaluation params) of a row for
+    :func:`rsobench.learn.train.train` and :func:`rsobench.bench.evaluate.evaluate`."""
     params = dict(params)
-    epochs = None if name == "preset" else ABLATION_EPOCHS
-    return params, epochs, params.pop("batch_size", None)
+    at_test = {k: params.pop(k) for k in EVALUATION_PARAMS if k in params}
+    epochs = None if name == "preset" or (at_test and not params) else ABLATION_EPOCHS
+    return params, epochs, params.pop("batch_size", None), at_test
 
 
 def run_row(name: str, params: dict, seed: int, args) -> dict:
-    """Train (or resume) one row and seed, score it on test; one line of the table's runs."""
-    params, epochs, batch_size = row_settings(name, params)
+    """Train (or resume) one row and seed, score it on val and test; one line of the
+    table's runs. A row that changes only how the method predicts scores the preset's runs."""
+    params, epochs, batch_size, at_test = row_settings(name, params)
     settings = train_settings(METHOD, params, epochs, batch_size, seed)
     t0 = time.perf_counter()
-    results, checkpoints = Path(args.results) / name, Path(args.checkpoints) / name      # a row's own runs
+    trained_as = "preset" if at_test and not params else name
+    results, checkpoints = Path(args.results) / name, Path(args.checkpoints) / trained_as      # a row's own runs
     result = train(METHOD, args.dataset, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
-                   recovery=args.recovery, out=checkpoints, results=results, progress=False)
-    evaluated = evaluate(METHOD, args.dataset, recovery=args.recovery, out=results,
-                         params={"checkpoint": str(result.best)}, progress=False)
+                   recovery=args.recovery, out=checkpoints, results=Path(args.results) / trained_as, progress=False)
+    scored = {split: evaluate(METHOD, args.dataset, split=split, recovery=args.recovery, out=results,
+                              params={"checkpoint": str(result.best), **at_test}, progress=False)
+              for split in ("val", "test")}
+    evaluated = scored["test"]
     record = evaluated.record
     error, budget = record["metrics"]["angular_error"], record["checkpoint"]["budget"]
     line = {"row": name, "seed": seed, "label": run_label(METHOD, settings), "epochs": budget["epochs"],
             "best_epoch": result.best_epoch, "samples_seen": budget["samples_seen"],
             "train_minutes": budget["train_seconds"] / 60, "mean": error["mean"], "median": error["median"],
-            "acc_30deg": error["acc_30deg"], "record": str(evaluated.record_path)}
+            "acc_30deg": error["acc_30deg"], "val_mean": scored["val"].record["metrics"]["angular_error"]["mean"],
+            "record": str(evaluated.record_path)}
     print(f"{name} seed {seed}: test mean {error['mean']:.3f} rad, median {error['median']:.3f}, within 30 deg "
           f"{100 * error['acc_30deg']:.0f}%; {budget['epochs']} epochs (best {result.best_epoch}), "
           f"{budget['train_seconds'] / 60:.1f} min of training ({time.perf_counter() - t0:.0f} s now)", flush=True)
@@ -110,7 +120,8 @@ def recipe_table(runs: pd.DataFrame, reference: dict | None) -> pd.DataFrame:
                      "samples_seen": int(group.samples_seen.iloc[0]),
                      "train_minutes": float(group.train_minutes.mean()),
                      "mean": float(means.mean()), "mean_std": float(means.std(ddof=1)) if len(means) > 1 else np.nan,
-                     "median": float(group["median"].mean()), "acc_30deg": float(group.acc_30deg.mean())})
+                     "median": float(group["median"].mean()), "acc_30deg": float(group.acc_30deg.mean()),
+                     "val_mean": float(group.val_mean.mean()) if "val_mean" in group else np.nan})
     table = pd.DataFrame(rows)
     if reference is not None:
         table = pd.concat([table, pd.DataFrame([reference])], ignore_index=True)
@@ -119,7 +130,7 @@ def recipe_table(runs: pd.DataFrame, reference: dict | None) -> pd.DataFrame:
 
 def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
     head = ["Row", "Varies", "Settings over the preset", "Seeds", "Epochs", "Samples seen", "Train min/model",
-            "Mean (rad), mean over seeds", "std over seeds", "Median (rad)", "<= 30 deg"]
+            "Mean (rad), mean over seeds", "std over seeds", "Median (rad)", "<= 30 deg", "Val mean (rad)"]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in table.iterrows():
         std = "-" if pd.isna(r.mean_std) else f"{r.mean_std:.3f}"
@@ -127,7 +138,8 @@ def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
                  "-" if pd.isna(r.epochs) else f"{int(r.epochs)}",
                  "-" if pd.isna(r.samples_seen) else f"{int(r.samples_seen):,}",
                  "-" if pd.isna(r.train_minutes) else f"{r.train_minutes:.1f}", f"{r['mean']:.3f}", std,
-                 f"{r['median']:.3f}", f"{100 * r.acc_30deg:.0f}%"]
+                 f"{r['median']:.3f}", f"{100 * r.acc_30deg:.0f}%",
+                 "-" if pd.isna(r.get("val_mean", np.nan)) else f"{r.val_mean:.3f}"]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", f"The preset: {json.dumps(preset, sort_keys=True)}. Each row trains a ResNet18 from random "
               f"initialisation on 2 CPU cores, every row but the preset for {ABLATION_EPOCHS} epochs (compare "

@@ -261,18 +261,34 @@ class PoseJob:
 class ResNetPose(TrainedMethod):
     """ResNet features and a rotation head, trained by ``rsobench train`` (CPU defaults:
     ResNet18 from random initialisation on a 96 px object-centred crop, SVD head).
-    Parameters as :class:`~rsobench.learn.trained.TrainedMethod`."""
+
+    Parameters as :class:`~rsobench.learn.trained.TrainedMethod`, and ``tta_shift_px``:
+    with a crop, the prediction is the chordal L2 mean (the mean of the rotation matrices
+    projected back onto SO(3) by SVD; Hartley et al. 2013, "Rotation averaging", IJCV
+    103) of the predictions for the crop and for the crop shifted by that many pixels
+    left, right, up and down; 0: the crop alone (default: ``baselines/<method>.toml``'s;
+    0 without a crop).
+    """
 
     name = "resnet18-svd"
     task = "pose"
     description = "ResNet18 from random initialisation, SVD rotation head (CPU defaults)"
 
     def __init__(self, preset: str = "cpu", checkpoint: str | None = None, batch_size: int = 32,
-                 device: str = "auto"):
+                 device: str = "auto", tta_shift_px: int | None = None):
         from .resnet import NetworkInput
 
         super().__init__(preset, checkpoint, batch_size, device)
         self.network_input = NetworkInput.of(self.training["settings"])
+        from ..methods.registry import baseline_params
+
+        default = baseline_params(self.name).get("tta_shift_px", 0) if self.network_input.crop_px else 0
+        shift = default if tta_shift_px is None else tta_shift_px
+        check_number("tta_shift_px", shift, 0, self.network_input.crop_px // 4, integer=True)
+        self.tta_offsets = np.array([(0, 0)] + ([(shift, 0), (-shift, 0), (0, shift), (0, -shift)] if shift else []),
+                                    dtype=np.float64)
+        if shift != default:              # a label names what differs from the default
+            self.params["tta_shift_px"] = shift
 
     def build_model(self, data: dict):
         from .resnet import PoseNet
@@ -286,16 +302,25 @@ class ResNetPose(TrainedMethod):
         return Path(manifest["dataset_id"]) / condition / "pose" / recovery["label"] / f"{cls.name}-{preset}"
 
     def predict(self, images) -> np.ndarray:
+        import roma
         import torch
 
+        from ..methods.pose import object_centres
         from .resnet import network_input
 
         images = np.asarray(images)
         out = np.empty((len(images), 3, 3))
         with torch.no_grad():
             for start in range(0, len(images), self.batch_size):
-                x = network_input(images[start:start + self.batch_size], self.network_input).to(self.device)
-                out[start:start + len(x)] = self.model.rotations(self.model(x)).double().cpu().numpy()
+                batch = images[start:start + self.batch_size]
+                centres = object_centres(batch) if self.network_input.crop_px else None
+                rotations = []
+                for offset in self.tta_offsets:
+                    shift = None if centres is None else np.broadcast_to(offset, centres.shape)
+                    x = network_input(batch, self.network_input, centres, shift).to(self.device)
+                    rotations.append(self.model.rotations(self.model(x)).double())
+                mean = rotations[0] if len(rotations) == 1 else roma.special_procrustes(torch.stack(rotations).mean(0))
+                out[start:start + len(batch)] = mean.cpu().numpy()
         return out
 
 
@@ -304,7 +329,6 @@ class ResNet50Pose(ResNetPose):
 
     name = "resnet50-svd"
     description = "ResNet50 ImageNet features (frozen), head 2048-384-96-9, SVD (the paper's)"
-
     def __init__(self, preset: str = "paper", checkpoint: str | None = None, batch_size: int = 32,
-                 device: str = "auto"):
-        super().__init__(preset, checkpoint, batch_size, device)
+                 device: str = "auto", tta_shift_px: int | None = None):
+        super().__init__(preset, checkpoint, batch_size, device, tta_shift_px)

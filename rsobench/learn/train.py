@@ -114,7 +114,7 @@ def train_settings(method: str, params: dict | None = None, epochs: int | None =
     ``baselines/<method>.toml``, overridden by ``params`` and the options."""
     settings_class = job_class(method).settings_class
     baseline = load_baseline(method)
-    params = {**baseline.params, **(params or {})}
+    params = {"preset": baseline.params["preset"], **(params or {})}       # other [params] are the method's
     preset = params.pop("preset")
     if preset not in baseline.presets:
         raise SpecError("preset", preset, f"one of {', '.join(baseline.presets)}")

@@ -33,8 +33,10 @@ def test_recipe_rows_are_the_mean_and_std_over_their_seeds():
     assert (preset.seeds, preset.epochs, preset.train_minutes) == (3, 50, pytest.approx(10.0))
     assert table.iloc[1].settings == '{"lookahead_alpha": 0.5}'
     text = script.recipe_markdown(table, "title", {"lr": 3e-4})
-    assert "| preset | the preset (50 epochs) | - | 3 | 50 | 40,000 | 10.0 | 0.600 | 0.100 | 0.400 | 60% |" in text
-    assert "| nearest-train | template | - | - | - | - | - | 0.648 | - | 0.269 | 77% |" in text
+    assert "| preset | the preset (50 epochs) | - | 3 | 50 | 40,000 | 10.0 | 0.600 | 0.100 | 0.400 | 60% | - |" in text
+    assert "| nearest-train | template | - | - | - | - | - | 0.648 | - | 0.269 | 77% | - |" in text
+    with_val = script.recipe_table(runs.assign(val_mean=[1.0, 1.1, 1.2, 0.6, 0.7, 0.8]), None)
+    assert with_val.val_mean.tolist() == pytest.approx([0.7, 1.1])
 
 
 def test_every_row_is_a_valid_setting_of_the_preset():
@@ -43,7 +45,10 @@ def test_every_row_is_a_valid_setting_of_the_preset():
     script = _script()
     names = [name for name, _, _ in script.ROWS]
     assert len(names) == len(set(names)) and names[:2] == ["preset", "epochs-20"]
+    preset_epochs = train_settings(script.METHOD).epochs
     for name, _, params in script.ROWS:
-        params, epochs, batch_size = script.row_settings(name, params)
+        params, epochs, batch_size, at_test = script.row_settings(name, params)
         settings = train_settings(script.METHOD, params, epochs, batch_size)
-        assert settings.epochs == (train_settings(script.METHOD).epochs if name == "preset" else script.ABLATION_EPOCHS)
+        scores_the_preset = name == "preset" or (at_test and not params)      # a prediction row: the preset's runs
+        assert settings.epochs == (preset_epochs if scores_the_preset else script.ABLATION_EPOCHS)
+        assert set(at_test) <= set(script.EVALUATION_PARAMS)

@@ -65,12 +65,34 @@ def test_training_learns_the_rotations_it_is_shown(pose_run, tiny_dataset):
 
 def test_checkpoint_round_trip_predicts_what_validation_scored(pose_run, tiny_dataset):
     result, out = pose_run
-    method = ResNetPose(checkpoint=str(result.best), device="cpu")
+    method = ResNetPose(checkpoint=str(result.best), device="cpu", tta_shift_px=0)     # validation: the crop alone
     _, _, val = split_rows(tiny_dataset, "nominal", "val")
     rotations = method.predict(load_images(tiny_dataset, val.degraded_path))
     errors = angular_error(rotations, _rotations(val))            # the harness's metric, not roma's
     assert errors.mean() == pytest.approx(load_checkpoint(result.best)["best_val"], abs=1e-5)
     np.testing.assert_allclose(np.linalg.det(rotations), 1.0, atol=1e-6)
+
+
+def test_test_time_shifts_average_the_five_crops_on_so3(pose_run, tiny_dataset):
+    result, _ = pose_run
+    _, _, val = split_rows(tiny_dataset, "nominal", "val")
+    images = load_images(tiny_dataset, val.degraded_path)
+    plain = ResNetPose(checkpoint=str(result.best), device="cpu", tta_shift_px=0)
+    shifted = ResNetPose(checkpoint=str(result.best), device="cpu")          # the baseline's 2 px
+    assert shifted.params.get("tta_shift_px") is None and plain.params["tta_shift_px"] == 0
+    centres = object_centres(images)
+    single = []
+    with torch.no_grad():
+        for offset in ((0, 0), (2, 0), (-2, 0), (0, 2), (0, -2)):
+            x = network_input(images, plain.network_input, centres, np.tile(offset, (len(images), 1)))
+            single.append(plain.model.rotations(plain.model(x)).double().numpy())
+    np.testing.assert_allclose(plain.predict(images), single[0], atol=1e-6)
+    u, _, vt = np.linalg.svd(np.mean(single, axis=0))          # the chordal L2 mean: the mean matrix on SO(3)
+    flip = np.ones((len(images), 3))
+    flip[:, 2] = np.sign(np.linalg.det(u @ vt))
+    np.testing.assert_allclose(shifted.predict(images), (u * flip[:, None, :]) @ vt, atol=1e-5)
+    with pytest.raises(SpecError, match="tta_shift_px = 17: .*16"):
+        ResNetPose(checkpoint=str(result.best), device="cpu", tta_shift_px=17)
 
 
 def test_an_extended_run_resumes_to_the_same_weights(tiny_dataset, tmp_path):

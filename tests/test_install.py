@@ -24,9 +24,8 @@ _PROBE = """
 import json, sys
 sys.path.insert(0, {site!r})
 import rsobench
-from rsobench.cli import find_spec
 from rsobench.config import shipped_names
-from rsobench.dataset.spec import load_spec
+from rsobench.dataset.spec import find_spec, load_spec
 from rsobench.methods.registry import baseline_params
 from rsobench.methods.store import method_label
 spec_path = find_spec("iss-small")

@@ -31,7 +31,8 @@ def tiny_specs() -> dict:
 @pytest.fixture(scope="module")
 def run(tiny_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("reproduce")
-    shutil.copytree(tiny_dataset, root / "data" / tiny_dataset.name)     # its renders are reused
+    shutil.copytree(tiny_dataset, root / "data" / tiny_dataset.name)     # its renders are reused,
+    shutil.copytree(tiny_dataset.parent / ".cache", root / "data" / ".cache")     # and its ePSF
     folders = dict(data=root / "data", results=root / "results", checkpoints=root / "ck", out=root / "board")
     lines: list[str] = []
     result = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda text: lines.extend(text.splitlines()),

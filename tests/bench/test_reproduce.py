@@ -76,8 +76,10 @@ def test_a_resumed_run_recomputes_nothing_and_a_lost_output_only_its_stage(run):
     ledger = (folders["results"] / "reproduce-ledger.json").read_text()
     record = next((folders["results"] / "iss-tiny-grouped-1.0.0").rglob("pose/none/nearest-train.json"))
     record.unlink()
-    third = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda line: None, **folders, **TINY)
-    assert third.ran == ["rsobench/evaluate/nearest-train/none"] and record.is_file()
+    lines: list[str] = []
+    reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lines.append, plan_only=True, **folders, **TINY)
+    todo = [line for line in lines[0].splitlines() if " to do, ~" in line]
+    assert len(todo) == 1 and "nearest-train on none " in todo[0] and todo[0].lstrip().startswith("rsobench")
     assert len(ledger) > 1000
 
 

@@ -92,10 +92,14 @@ def test_version():
     assert run.returncode == 0 and run.stdout.strip() == f"rsobench {rsobench.__version__}"
 
 
-def test_reproduce_prints_its_plan_and_refuses_a_bad_grid(tmp_path):
-    plan = _cli("reproduce", "--plan", "--grid", "12", "--seeds", "1", "--device", "cpu", "--data", str(tmp_path),
-                "--results", str(tmp_path / "results"))
-    assert plan.returncode == 0, plan.stderr
-    assert "dataset iss-paper-random-grid12-1.0.0" in plan.stdout and "(the renders reused)" in plan.stdout
-    assert "to do: " in plan.stdout and not (tmp_path / "results").exists()       # a plan does nothing
-    _one_line_error(_cli("reproduce", "--plan", "--grid", "1", "--data", str(tmp_path)), "--grid", "2 to 360")
+def test_reproduce_prints_its_plan_and_refuses_a_bad_grid(tmp_path, capsys):
+    from rsobench.cli import main
+
+    assert main(["reproduce", "--plan", "--grid", "12", "--seeds", "1", "--device", "cpu", "--data", str(tmp_path),
+                 "--results", str(tmp_path / "results")]) == 0
+    plan = capsys.readouterr().out
+    assert "dataset iss-paper-random-grid12-1.0.0" in plan and "(the renders reused)" in plan
+    assert "to do: " in plan and not (tmp_path / "results").exists()       # a plan does nothing
+    assert main(["reproduce", "--plan", "--grid", "1", "--data", str(tmp_path)]) == 2
+    assert capsys.readouterr().err.strip() == ("rsobench: error: --grid = 1: an integer from 2 to 360 (the paper's "
+                                               "is 24)")

@@ -25,12 +25,8 @@ from pathlib import Path
 
 from rsobench.bench.evaluate import evaluate
 from rsobench.bench.leaderboard import build_leaderboard
+from rsobench.bench.reproduce import CLASSICAL, POSE_INPUTS, POSE_METHOD, UNETS     # the rows of both runs
 from rsobench.learn.train import train
-
-CLASSICAL = ("none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov")
-UNETS = ("unet", "gk-unet")
-POSE_INPUTS = ("none", "gk-tikhonov", "gk-unet", "unet", "clean")
-POSE_METHOD = "resnet18-svd"
 
 
 def _line(stage: str, t0: float, what: str) -> None:

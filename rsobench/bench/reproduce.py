@@ -279,13 +279,13 @@ class Plan:
             for method in UNETS:
                 name = method if preset == "cpu" else f"{method}-paper"
                 params = {} if preset == "cpu" else {"preset": "paper"}
-                epochs = self._epochs(self.unet_samples, sizes["train"]) if preset == "cpu" else None
+                epochs = self.epochs(protocol, self.unet_samples) if preset == "cpu" else None
                 upstream = dict(proto.gk_params) if method == "gk-unet" else {}
                 self.add(_key(protocol, "train", name), "train", protocol,
                          f"train {name}" + (f" on GK [{_label(upstream)}]" if upstream else ""),
                          (epochs or 100) * sizes["train"], "samples", f"train:{method}",
-                         lambda m=method, q=params, e=epochs, u=upstream: self._train(protocol, m, q, e, 0, "none",
-                                                                                       u))
+                         lambda m=method, q=params, u=upstream, cpu=preset == "cpu": self._train(
+                             protocol, m, q, self.epochs(protocol, self.unet_samples) if cpu else None, 0, "none", u))
                 self.add(_key(protocol, "restore", name), "restore", protocol, f"{name} on test", sizes["test"],
                          "images", f"restore:{method}",
                          lambda n=name, m=method: self._evaluate(
@@ -297,14 +297,15 @@ class Plan:
         sizes = self.split_sizes(protocol)
         extra = {**(extra or {}), **({"train_samples": train_samples} if train_samples else {})}
         n_train = train_samples or sizes["train"]
-        epochs = self._epochs(self.pose_samples, n_train)
+        epochs = self.epochs(protocol, self.pose_samples, train_samples)
         tag = _label(extra)
         for seed in self.seeds:
             key = _key(protocol, "train", POSE_METHOD, variant, tag, f"seed{seed}")
             self.add(key, "train", protocol, f"train {POSE_METHOD} on {variant}{f' [{tag}]' if tag else ''}, "
                                              f"seed {seed} ({epochs} epochs)",
                      epochs * n_train, "samples", f"train:{POSE_METHOD}",
-                     lambda s=seed: self._train(protocol, POSE_METHOD, extra, epochs, s, variant,
+                     lambda s=seed: self._train(protocol, POSE_METHOD, extra,
+                                                self.epochs(protocol, self.pose_samples, train_samples), s, variant,
                                                 self.variant_params(protocol, variant)))
             self.add(_key(protocol, "evaluate", POSE_METHOD, variant, tag, f"seed{seed}"), "evaluate", protocol,
                      f"{POSE_METHOD} on {variant}{f' [{tag}]' if tag else ''}, seed {seed}", sizes["test"], "images",
@@ -370,9 +371,11 @@ class Plan:
                                       ["mean"] for k in keys])
         return min(means, key=means.get) if means else None
 
-    @staticmethod
-    def _epochs(samples: int, n_train: int) -> int:
-        return max(1, math.ceil(samples / max(n_train, 1)))
+    def epochs(self, protocol: str, samples: int, train_samples: int = 0) -> int:
+        """Epochs (at least 1) of a training budget of ``samples`` on the dataset's train
+        split, or a subset of ``train_samples`` (the split's actual size once it is made:
+        an action reads it when it runs)."""
+        return max(1, math.ceil(samples / max(train_samples or self.split_sizes(protocol)["train"], 1)))
 
     # --- the actions ------------------------------------------------------------------
     def _train(self, protocol: str, method: str, params: dict, epochs: int | None, seed: int, recovery: str,

@@ -266,16 +266,12 @@ def claim_psnr(protocols: dict) -> Claim:
     return c
 
 
-def leakage(folder: Path, condition: str | None = None) -> float:
-    """Share of the test samples whose rotation (rotation group) also occurs in train,
-    counted on the dataset's index."""
-    from ..dataset.layout import load_index
+def leakage(folder: Path) -> float:
+    """Share of the test samples whose rotation also occurs in train: the manifest's
+    figure, counted on the splits by :func:`rsobench.sim.orientations.split_leakage`."""
+    from ..dataset.layout import load_manifest
 
-    index = load_index(folder)
-    index = index[index.condition == (condition or index.condition.iloc[0])]
-    train = set(index.rotation_group[index.split == "train"])
-    test = index.rotation_group[index.split == "test"]
-    return float(test.isin(train).mean())
+    return float(load_manifest(folder)["splits"]["test_samples_with_rotation_in_train"])
 
 
 def claim_leakage_pose(protocols: dict) -> Claim:

@@ -186,6 +186,7 @@ class Plan:
         self.ledger = Ledger(results / LEDGER_FILE)
         self.stages: list[Stage] = []
         self.not_run: list[str] = []
+        self._counts: dict[str, dict] = {}        # split sizes of the datasets made
 
     # --- what the stages need ------------------------------------------------------
     def folder(self, protocol: str) -> Path:
@@ -197,9 +198,12 @@ class Plan:
         """The dataset's split sizes (its manifest's, or the spec's fractions before it exists)."""
         from ..dataset.layout import load_manifest
 
+        if protocol in self._counts:
+            return self._counts[protocol]
         folder = self.folder(protocol)
-        if (folder / "manifest.json").is_file():
-            return load_manifest(folder)["counts"]
+        if (folder / "manifest.json").is_file():           # read once: a grid's manifest lists every file
+            self._counts[protocol] = load_manifest(folder)["counts"]
+            return self._counts[protocol]
         spec = self.specs[protocol]
         total = frames(spec)
         return {"train": round(total * spec.splits.train), "val": round(total * spec.splits.val),

@@ -276,12 +276,11 @@ class ResNetPose(TrainedMethod):
 
     def __init__(self, preset: str = "cpu", checkpoint: str | None = None, batch_size: int = 32,
                  device: str = "auto", tta_shift_px: int | None = None):
+        from ..methods.registry import baseline_params
         from .resnet import NetworkInput
 
         super().__init__(preset, checkpoint, batch_size, device)
         self.network_input = NetworkInput.of(self.training["settings"])
-        from ..methods.registry import baseline_params
-
         default = baseline_params(self.name).get("tta_shift_px", 0) if self.network_input.crop_px else 0
         shift = default if tta_shift_px is None else tta_shift_px
         check_number("tta_shift_px", shift, 0, self.network_input.crop_px // 4, integer=True)
@@ -329,6 +328,7 @@ class ResNet50Pose(ResNetPose):
 
     name = "resnet50-svd"
     description = "ResNet50 ImageNet features (frozen), head 2048-384-96-9, SVD (the paper's)"
+
     def __init__(self, preset: str = "paper", checkpoint: str | None = None, batch_size: int = 32,
                  device: str = "auto", tta_shift_px: int | None = None):
         super().__init__(preset, checkpoint, batch_size, device, tta_shift_px)

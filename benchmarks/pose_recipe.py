@@ -30,14 +30,16 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from rsobench.bench.compare import error_matrix, paired_difference, shared_images
 from rsobench.bench.evaluate import evaluate
 from rsobench.dataset.layout import load_manifest
 from rsobench.files import atomic_write
 from rsobench.learn.train import run_label, train, train_settings
 
-# (row name, what it varies, settings over the cpu preset). Every row but ``preset`` trains
-# for ABLATION_EPOCHS (half the preset's budget, so that 3 seeds of every row fit in a few
-# hours), and compares with ``epochs-20``, the preset at that budget. The paper's choices
+# (row name, what it varies, settings over the cpu preset). Every row but ``preset`` and
+# those whose settings name their ``epochs`` trains for ABLATION_EPOCHS (half the preset's
+# budget, so that 3 seeds of every row fit in a few hours) and is compared with
+# ``epochs-20``, the preset at that budget; the others with ``preset``. The paper's choices
 # are rows even where they lose: Lookahead (k = 6, alpha = 0.5), a constant lr, the 384-96
 # head, a 3-channel stem (ImageNet's).
 ABLATION_EPOCHS = 20
@@ -65,6 +67,8 @@ ROWS = [
     ("rotation-euler", "rotation head: XYZ Euler angles (the paper's suspect)", {"rotation": "euler"}),
     ("no-tta", "prediction: the crop alone (the preset's runs)", {"tta_shift_px": 0}),
     ("tta-4", "prediction: the mean over the crop and its shifts by 4 px (the preset's runs)", {"tta_shift_px": 4}),
+    ("preset-no-shift", "the preset (50 epochs) without the shift (no-shift at the full budget)",
+     {"epochs": 50, "jitter_px": 0}),
 ]
 DEFAULT_SEEDS = (0, 1, 2)
 METHOD = "resnet18-svd"
@@ -75,8 +79,8 @@ def row_settings(name: str, params: dict) -> tuple[dict, int | None, int | None,
     :func:`rsobench.learn.train.train` and :func:`rsobench.bench.evaluate.evaluate`."""
     params = dict(params)
     at_test = {k: params.pop(k) for k in EVALUATION_PARAMS if k in params}
-    epochs = None if name == "preset" or (at_test and not params) else ABLATION_EPOCHS
-    return params, epochs, params.pop("batch_size", None), at_test
+    budget = None if name == "preset" or (at_test and not params) else ABLATION_EPOCHS
+    return params, params.pop("epochs", budget), params.pop("batch_size", None), at_test
 
 
 def run_row(name: str, params: dict, seed: int, args) -> dict:
@@ -106,9 +110,38 @@ def run_row(name: str, params: dict, seed: int, args) -> dict:
     return line
 
 
-def recipe_table(runs: pd.DataFrame, reference: dict | None) -> pd.DataFrame:
+def compared_with(name: str, epochs: int) -> str | None:
+    """The row that ``name`` is compared with: ``epochs-20`` for a row at the ablation
+    budget, ``preset`` for one at another budget (``epochs-20`` itself included)."""
+    if name == "preset":
+        return None
+    return "epochs-20" if epochs == ABLATION_EPOCHS and name != "epochs-20" else "preset"
+
+
+def paired_to_reference(runs: pd.DataFrame) -> pd.DataFrame:
+    """Per row, the paired difference of its test angular errors to those of the row it is
+    compared with (:func:`compared_with`), on the same images with seeds pooled
+    (:func:`rsobench.bench.compare.paired_difference`), read from each run's per-image table
+    (the ``record``'s ``.parquet``); negative: the row's error is lower."""
+    frames = {name: [pd.read_parquet(Path(record).with_suffix(".parquet")) for record in group.record]
+              for name, group in runs.groupby("row")}
+    verdicts = {"helps": "better", "hurts": "worse"}
+    lines = []
+    for name, group in runs.groupby("row"):
+        reference = compared_with(name, int(group.epochs.iloc[0]))
+        if reference not in frames:
+            continue
+        ids = shared_images(frames[name], frames[reference])
+        difference = paired_difference(error_matrix(frames[name], ids), error_matrix(frames[reference], ids))
+        lines.append({"row": name, "against": reference, "difference": difference.mean, "low": difference.low,
+                      "high": difference.high, "verdict": verdicts.get(difference.verdict, difference.verdict)})
+    return pd.DataFrame(lines, columns=["row", "against", "difference", "low", "high", "verdict"])
+
+
+def recipe_table(runs: pd.DataFrame, reference: dict | None, paired: pd.DataFrame | None = None) -> pd.DataFrame:
     """One row per recipe row: the mean and std over seeds of the test mean angular error,
-    the means over seeds of the median and accuracy, the budget."""
+    the means over seeds of the median and accuracy, the budget, and (``paired``, from
+    :func:`paired_to_reference`) the paired difference to the row it is compared with."""
     rows = []
     order = [name for name, _, _ in ROWS]
     described = {name: (what, params) for name, what, params in ROWS}
@@ -123,6 +156,8 @@ def recipe_table(runs: pd.DataFrame, reference: dict | None) -> pd.DataFrame:
                      "median": float(group["median"].mean()), "acc_30deg": float(group.acc_30deg.mean()),
                      "val_mean": float(group.val_mean.mean()) if "val_mean" in group else np.nan})
     table = pd.DataFrame(rows)
+    if paired is not None:
+        table = table.merge(paired, on="row", how="left")
     if reference is not None:
         table = pd.concat([table, pd.DataFrame([reference])], ignore_index=True)
     return table
@@ -130,7 +165,8 @@ def recipe_table(runs: pd.DataFrame, reference: dict | None) -> pd.DataFrame:
 
 def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
     head = ["Row", "Varies", "Settings over the preset", "Seeds", "Epochs", "Samples seen", "Train min/model",
-            "Mean (rad), mean over seeds", "std over seeds", "Median (rad)", "<= 30 deg", "Val mean (rad)"]
+            "Mean (rad), mean over seeds", "std over seeds", "Median (rad)", "<= 30 deg", "Val mean (rad)",
+            "Against", "Paired difference (rad) [95%]", "Verdict"]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, r in table.iterrows():
         std = "-" if pd.isna(r.mean_std) else f"{r.mean_std:.3f}"
@@ -140,10 +176,14 @@ def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
                  "-" if pd.isna(r.train_minutes) else f"{r.train_minutes:.1f}", f"{r['mean']:.3f}", std,
                  f"{r['median']:.3f}", f"{100 * r.acc_30deg:.0f}%",
                  "-" if pd.isna(r.get("val_mean", np.nan)) else f"{r.val_mean:.3f}"]
+        paired = not pd.isna(r.get("difference", np.nan))
+        cells += [r.against, f"{r.difference:+.3f} [{r.low:+.3f}, {r.high:+.3f}]", r.verdict] if paired else ["-"] * 3
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", f"The preset: {json.dumps(preset, sort_keys=True)}. Each row trains a ResNet18 from random "
-              f"initialisation on 2 CPU cores, every row but the preset for {ABLATION_EPOCHS} epochs (compare "
-              "them with epochs-20); minutes include the val pass after each epoch and depend on the load of "
+              f"initialisation on 2 CPU cores for the epochs of its column; a row at {ABLATION_EPOCHS} epochs "
+              "is compared with epochs-20 (the preset at that budget), the others with the preset: the paired "
+              "difference is to that row on the same test images, seeds pooled, with a bootstrap interval over "
+              "images and seeds. Minutes include the val pass after each epoch and depend on the load of "
               "the machine."]
     return "\n".join(lines) + "\n"
 
@@ -183,7 +223,7 @@ def main() -> None:
                        progress=False).record["metrics"]["angular_error"]
     reference = {"row": "nearest-train", "varies": "template matching (no learning)", "settings": "-",
                  "mean": nearest["mean"], "median": nearest["median"], "acc_30deg": nearest["acc_30deg"]}
-    table = recipe_table(runs, reference)
+    table = recipe_table(runs, reference, paired_to_reference(runs))
     stem = Path(args.out) / f"{manifest['dataset_id']}-{condition}-test-pose-recipe"
     preset = {k: v for k, v in asdict(train_settings(METHOD)).items() if k not in ("preset", "seed", "weights_file")}
     markdown = recipe_markdown(table, f"Pose recipe: {METHOD} on {manifest['dataset_id']} ({condition}, test), "

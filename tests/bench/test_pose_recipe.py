@@ -33,8 +33,8 @@ def test_recipe_rows_are_the_mean_and_std_over_their_seeds():
     assert (preset.seeds, preset.epochs, preset.train_minutes) == (3, 50, pytest.approx(10.0))
     assert table.iloc[1].settings == '{"lookahead_alpha": 0.5}'
     text = script.recipe_markdown(table, "title", {"lr": 3e-4})
-    assert "| preset | the preset (50 epochs) | - | 3 | 50 | 40,000 | 10.0 | 0.600 | 0.100 | 0.400 | 60% | - |" in text
-    assert "| nearest-train | template | - | - | - | - | - | 0.648 | - | 0.269 | 77% | - |" in text
+    assert "| preset | the preset (50 epochs) | - | 3 | 50 | 40,000 | 10.0 | 0.600 | 0.100 | 0.400 | 60% | - | - | - | - |" in text
+    assert "| nearest-train | template | - | - | - | - | - | 0.648 | - | 0.269 | 77% | - | - | - | - |" in text
     with_val = script.recipe_table(runs.assign(val_mean=[1.0, 1.1, 1.2, 0.6, 0.7, 0.8]), None)
     assert with_val.val_mean.tolist() == pytest.approx([0.7, 1.1])
 
@@ -50,5 +50,27 @@ def test_every_row_is_a_valid_setting_of_the_preset():
         params, epochs, batch_size, at_test = script.row_settings(name, params)
         settings = train_settings(script.METHOD, params, epochs, batch_size)
         scores_the_preset = name == "preset" or (at_test and not params)      # a prediction row: the preset's runs
-        assert settings.epochs == (preset_epochs if scores_the_preset else script.ABLATION_EPOCHS)
+        named = dict(next(row for row in script.ROWS if row[0] == name)[2]).get("epochs")
+        assert settings.epochs == (preset_epochs if scores_the_preset else named or script.ABLATION_EPOCHS)
         assert set(at_test) <= set(script.EVALUATION_PARAMS)
+
+
+def test_paired_difference_to_the_reference_row_is_the_mean_over_images_and_seeds(tmp_path):
+    script = _script()
+    rng = np.random.default_rng(0)
+    errors = {"epochs-20": rng.uniform(0.5, 1.5, size=(3, 40))}
+    errors["no-shift"] = errors["epochs-20"] - 0.3 + rng.normal(0, 0.01, size=(3, 40))      # lower on every image
+    errors["lookahead"] = errors["epochs-20"] + rng.normal(0, 0.5, size=(3, 40))            # noise about it
+    lines = []
+    for row, matrix in errors.items():
+        for seed, per_image in enumerate(matrix):
+            record = tmp_path / f"{row}-{seed}.json"
+            pd.DataFrame({"sample_id": np.arange(40), "angular_error": per_image}).to_parquet(record.with_suffix(".parquet"))
+            lines.append({"row": row, "seed": seed, "epochs": 20, "record": str(record)})
+    paired = script.paired_to_reference(pd.DataFrame(lines)).set_index("row")
+    assert set(paired.index) == {"no-shift", "lookahead"}        # epochs-20's reference, the preset, did not run
+    assert (paired.loc["no-shift", "against"], paired.loc["no-shift", "verdict"]) == ("epochs-20", "better")
+    assert paired.loc["no-shift", "difference"] == pytest.approx((errors["no-shift"] - errors["epochs-20"]).mean())
+    assert paired.loc["no-shift", "high"] < 0
+    assert paired.loc["lookahead", "low"] < paired.loc["lookahead", "difference"] < paired.loc["lookahead", "high"]
+    assert script.compared_with("preset-no-shift", 50) == "preset" and script.compared_with("epochs-20", 20) == "preset"

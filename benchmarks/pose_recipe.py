@@ -46,7 +46,7 @@ ABLATION_EPOCHS = 20
 EVALUATION_PARAMS = ("tta_shift_px",)     # settings of the method at test time, not of its training
 ROWS = [
     ("preset", "the preset (50 epochs)", {}),
-    ("epochs-20", "budget: 20 epochs (the reference of every row below)", {}),
+    ("epochs-20", "budget: 20 epochs (the reference of the 20-epoch rows)", {}),
     ("lookahead", "optimiser: Adam in Lookahead k=6, alpha=0.5 (the paper's)", {"lookahead_alpha": 0.5}),
     ("lr-constant", "lr schedule: constant (the paper's)", {"lr_schedule": "constant"}),
     ("lr-onecycle", "lr schedule: one-cycle", {"lr_schedule": "onecycle"}),

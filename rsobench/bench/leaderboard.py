@@ -253,7 +253,7 @@ def measurable_gaps(frame: pd.DataFrame, paired: pd.DataFrame) -> pd.DataFrame:
     frame = frame.copy()
     if "gap_closed" not in frame or paired.empty:
         return frame
-    gap = paired[paired.reference.eq("none") & paired.recovery.map(lambda r: r == ORACLE)]
+    gap = paired[paired.reference.eq("none") & paired.recovery.eq(ORACLE)]
     shown = set(gap[gap.verdict == "helps"].method)
     frame.loc[~frame.method.isin(shown), "gap_closed"] = np.nan
     return frame

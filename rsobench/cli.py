@@ -466,7 +466,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--data", default="data", help="parent folder of the datasets")
     rp.add_argument("--results", default="results-paper", help="records, the restored-image store and the ledger")
     rp.add_argument("--checkpoints", default="checkpoints-paper", help="training runs")
-    rp.add_argument("--out", default="leaderboard/paper", help="tables, figures and REPORT.md")
+    rp.add_argument("--out", default=None, help="tables, figures and REPORT.md (default: leaderboard/paper, or "
+                                                "leaderboard/paper-grid<N> on a reduced grid)")
     rp.add_argument("--plan", action="store_true", help="print the plan (stages, done, estimates) and stop")
     rp.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     rp.set_defaults(run=_reproduce)

@@ -385,11 +385,25 @@ def stage_times(ledger: dict) -> list[str]:
     """Measured time per protocol and stage kind, from the reproduce ledger."""
     totals: dict[tuple, list] = {}
     for key, entry in ledger.items():
-        totals.setdefault((key.split("/")[0], entry["kind"]), []).append(entry["seconds"])
+        totals.setdefault((entry["protocol"], entry["kind"]), []).append(entry["seconds"])
     body = [[protocol, kind, str(len(s)), f"{sum(s) / 60:.1f}"] for (protocol, kind), s in sorted(totals.items())]
     body.append(["all", "", str(sum(len(s) for s in totals.values())),
                  f"{sum(sum(s) for s in totals.values()) / 60:.1f}"])
     return _table(["Protocol", "Stage", "Stages", "Minutes"], body)
+
+
+def training_budgets(ledger: dict) -> list[str]:
+    """The budget of each model the run trained (samples and epochs), from the ledger."""
+    counts: dict[tuple, int] = {}
+    for key, entry in ledger.items():
+        if entry["kind"] != "train":
+            continue
+        model = key.split("/")[2] + (" (learning curve)" if "train_samples=" in key else "")
+        row = (entry["protocol"], model, entry["units"], entry["outputs"]["epochs"])
+        counts[row] = counts.get(row, 0) + 1
+    body = [[protocol, model, f"{samples:,}", str(epochs), str(n)]
+            for (protocol, model, samples, epochs), n in sorted(counts.items())]
+    return _table(["Protocol", "Model", "Samples a training", "Epochs", "Trainings"], body)
 
 
 def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger: dict | None = None,
@@ -418,7 +432,10 @@ def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger:
     if figures:
         lines += ["## Figures", "", *figures, ""]
     if ledger:
-        lines += ["## Stage times (measured)", "", *stage_times(ledger), ""]
+        lines += ["## Stage times (measured)", "", *stage_times(ledger), "", "## Training budgets", "",
+                  "Learned pose models train for a budget of samples (the CPU recipe's 40,000 on the paper's grid, "
+                  "scaled by the frames on a reduced one), the U-Nets for at least one epoch:", "",
+                  *training_budgets(ledger), ""]
     if not_run:
         lines += ["## Not run here", "", *(f"- {line}" for line in not_run), ""]
     path = out / "REPORT.md"

@@ -48,6 +48,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Iterable
 
 import numpy as np
 import pandas as pd
@@ -547,14 +548,19 @@ def example_figure(examples: dict[str, dict], path: Path, title: str) -> None:
     save_figure(fig, path, dpi=100)
 
 
-def build_leaderboard(results: str | Path = "results", out: str | Path = "leaderboard") -> str:
-    """Write tables and plots for every (dataset, condition, split) in ``results``.
+def build_leaderboard(results: str | Path = "results", out: str | Path = "leaderboard",
+                      datasets: Iterable[str] | None = None) -> str:
+    """Write tables and plots for every (dataset, condition, split) in ``results``, or
+    for the dataset ids in ``datasets`` alone.
 
     Returns the Markdown of all tables. Raises SpecError when ``results`` holds no record.
     """
     results, out = Path(results), Path(out)
     skip = out.resolve() if results.resolve() != out.resolve() else None   # our own copies of an earlier run
     latest = latest_records(results, skip)
+    if datasets is not None:
+        keep = set(datasets)
+        latest = {key: item for key, item in latest.items() if key[0] in keep}
     if not latest:
         raise SpecError("--results", str(results), "a folder holding records written by rsobench evaluate")
     out.mkdir(parents=True, exist_ok=True)

@@ -136,7 +136,8 @@ class Ledger:
         return self.entries[key]["outputs"]
 
     def finish(self, stage: Stage, outputs: dict, seconds: float) -> None:
-        self.entries[stage.key] = {"kind": stage.kind, "rate": stage.rate, "units": stage.units,
+        self.entries[stage.key] = {"protocol": stage.protocol, "kind": stage.kind, "rate": stage.rate,
+                                   "units": stage.units,
                                    "seconds": seconds, "outputs": outputs,
                                    "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         write_json(self.path, {"stages": self.entries})
@@ -215,9 +216,14 @@ class Plan:
         if variant == "gk-tikhonov":
             return dict(PROTOCOLS[protocol].gk_params)
         if variant in UNETS:
-            key = _key(protocol, "train", variant)
+            key = self.key(protocol, "train", variant)
             return {"checkpoint": self.ledger.outputs(key)["checkpoint"]} if self.ledger.done(key) else None
         return {}
+
+    def key(self, protocol: str, *parts) -> str:
+        """A stage's ledger key: the protocol's dataset id, then what the stage does (so the
+        stages of two grids in one results folder never stand for each other)."""
+        return _key(self.specs[protocol].dataset_id, *parts)
 
     def add(self, key: str, kind: str, protocol: str, what: str, units: int, unit: str, rate: str,
             action: Callable[[], dict]) -> None:
@@ -240,7 +246,7 @@ class Plan:
             if protocol == "rsobench":
                 self._pose(protocol, "none", extra={"rotation": REPRESENTATION}, nearest=False)
             self._paper_pose(protocol)
-            self.add(_key(protocol, "evaluate", "random"), "evaluate", protocol, "random (chance)",
+            self.add(self.key(protocol, "evaluate", "random"), "evaluate", protocol, "random (chance)",
                      self.split_sizes(protocol)["test"], "images", "evaluate",
                      lambda p=protocol: self._evaluate(p, "random", "none", {}, {}))
             if protocol == "rsobench":
@@ -268,14 +274,14 @@ class Plan:
                     "reused": result.reused}
 
         what = f"dataset {spec.dataset_id}" + (" (the renders reused)" if shared else "")
-        self.add(_key(protocol, "dataset", spec.dataset_id), "dataset", protocol, what, units, "frames", rate, action)
+        self.add(self.key(protocol, "dataset"), "dataset", protocol, what, units, "frames", rate, action)
 
     def _recovery(self, protocol: str, cuda: bool) -> None:
         proto = PROTOCOLS[protocol]
         sizes = self.split_sizes(protocol)
         for method in CLASSICAL:
             params = dict(proto.gk_params) if method == "gk-tikhonov" else {}
-            self.add(_key(protocol, "restore", method, _label(params)), "restore", protocol,
+            self.add(self.key(protocol, "restore", method, _label(params)), "restore", protocol,
                      f"{method}{f' [{_label(params)}]' if params else ''} on test", sizes["test"], "images",
                      f"restore:{method}", lambda m=method, q=params: self._evaluate(protocol, m, None, {}, q))
         presets = ["cpu", "paper"] if cuda else ["cpu"]
@@ -285,15 +291,15 @@ class Plan:
                 params = {} if preset == "cpu" else {"preset": "paper"}
                 epochs = self.epochs(protocol, self.unet_samples) if preset == "cpu" else None
                 upstream = dict(proto.gk_params) if method == "gk-unet" else {}
-                self.add(_key(protocol, "train", name), "train", protocol,
+                self.add(self.key(protocol, "train", name), "train", protocol,
                          f"train {name}" + (f" on GK [{_label(upstream)}]" if upstream else ""),
                          (epochs or 100) * sizes["train"], "samples", f"train:{method}",
                          lambda m=method, q=params, u=upstream, cpu=preset == "cpu": self._train(
                              protocol, m, q, self.epochs(protocol, self.unet_samples) if cpu else None, 0, "none", u))
-                self.add(_key(protocol, "restore", name), "restore", protocol, f"{name} on test", sizes["test"],
+                self.add(self.key(protocol, "restore", name), "restore", protocol, f"{name} on test", sizes["test"],
                          "images", f"restore:{method}",
                          lambda n=name, m=method: self._evaluate(
-                             protocol, m, None, {}, {"checkpoint": self.ledger.outputs(_key(protocol, "train", n))
+                             protocol, m, None, {}, {"checkpoint": self.ledger.outputs(self.key(protocol, "train", n))
                                                      ["checkpoint"]}))
 
     def _pose(self, protocol: str, variant: str, extra: dict | None = None, nearest: bool = True,
@@ -304,14 +310,14 @@ class Plan:
         epochs = self.epochs(protocol, self.pose_samples, train_samples)
         tag = _label(extra)
         for seed in self.seeds:
-            key = _key(protocol, "train", POSE_METHOD, variant, tag, f"seed{seed}")
+            key = self.key(protocol, "train", POSE_METHOD, variant, tag, f"seed{seed}")
             self.add(key, "train", protocol, f"train {POSE_METHOD} on {variant}{f' [{tag}]' if tag else ''}, "
                                              f"seed {seed} ({epochs} epochs)",
                      epochs * n_train, "samples", f"train:{POSE_METHOD}",
                      lambda s=seed: self._train(protocol, POSE_METHOD, extra,
                                                 self.epochs(protocol, self.pose_samples, train_samples), s, variant,
                                                 self.variant_params(protocol, variant)))
-            self.add(_key(protocol, "evaluate", POSE_METHOD, variant, tag, f"seed{seed}"), "evaluate", protocol,
+            self.add(self.key(protocol, "evaluate", POSE_METHOD, variant, tag, f"seed{seed}"), "evaluate", protocol,
                      f"{POSE_METHOD} on {variant}{f' [{tag}]' if tag else ''}, seed {seed}", sizes["test"], "images",
                      "evaluate", lambda k=key: self._evaluate(protocol, POSE_METHOD, variant,
                                                               self.variant_params(protocol, variant),
@@ -319,7 +325,7 @@ class Plan:
                                                                "device": self.device}))
         if nearest:
             params = {"train_samples": train_samples} if train_samples else {}
-            self.add(_key(protocol, "evaluate", "nearest-train", variant, _label(params)), "evaluate", protocol,
+            self.add(self.key(protocol, "evaluate", "nearest-train", variant, _label(params)), "evaluate", protocol,
                      f"nearest-train on {variant}{f' [{_label(params)}]' if params else ''}", sizes["test"], "images",
                      "evaluate", lambda: self._evaluate(protocol, "nearest-train", variant,
                                                         self.variant_params(protocol, variant), params))
@@ -335,12 +341,12 @@ class Plan:
         sizes = self.split_sizes(protocol)
         for variant in POSE_INPUTS:
             for seed in self.seeds:
-                key = _key(protocol, "train", PAPER_POSE_METHOD, variant, f"seed{seed}")
+                key = self.key(protocol, "train", PAPER_POSE_METHOD, variant, f"seed{seed}")
                 self.add(key, "train", protocol, f"train {PAPER_POSE_METHOD} on {variant}, seed {seed}",
                          sizes["train"] + sizes["val"], "images", f"train:{PAPER_POSE_METHOD}",
                          lambda s=seed, v=variant: self._train(protocol, PAPER_POSE_METHOD, {}, None, s, v,
                                                                self.variant_params(protocol, v)))
-                self.add(_key(protocol, "evaluate", PAPER_POSE_METHOD, variant, f"seed{seed}"), "evaluate",
+                self.add(self.key(protocol, "evaluate", PAPER_POSE_METHOD, variant, f"seed{seed}"), "evaluate",
                          protocol, f"{PAPER_POSE_METHOD} on {variant}, seed {seed}", sizes["test"], "images",
                          "evaluate", lambda k=key, v=variant: self._evaluate(
                              protocol, PAPER_POSE_METHOD, v, self.variant_params(protocol, v),
@@ -368,7 +374,7 @@ class Plan:
         for variant in POSE_INPUTS:
             if variant in ("none", "clean"):
                 continue
-            keys = [_key(protocol, "evaluate", POSE_METHOD, variant, f"seed{s}") for s in self.seeds]
+            keys = [self.key(protocol, "evaluate", POSE_METHOD, variant, f"seed{s}") for s in self.seeds]
             if not all(self.ledger.done(k) for k in keys):
                 return None
             means[variant] = np.mean([load_record(self.ledger.outputs(k)["record"])["metrics"]["angular_error"]
@@ -460,7 +466,7 @@ def _duration(seconds: float | None) -> str:
 
 def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, device: str = "auto",
               data: str | Path = "data", results: str | Path = "results-paper",
-              checkpoints: str | Path = "checkpoints-paper", out: str | Path = "leaderboard/paper",
+              checkpoints: str | Path = "checkpoints-paper", out: str | Path | None = None,
               grid: int = PAPER_GRID, specs: dict | None = None, plan_only: bool = False, progress: bool = True,
               curve_sizes: tuple[int, ...] = CURVE_SIZES, pose_samples: int | None = None,
               unet_samples: int | None = None, echo: Callable[[str], None] = print) -> ReproduceResult:
@@ -473,7 +479,9 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         Seeds ``0 .. seeds-1`` of every learned pose row (at least 1).
     device : {"auto", "cpu", "cuda"}
     data, results, checkpoints, out : path
-        Datasets; records and the restored-image store; training runs; the report and tables.
+        Datasets; records, the restored-image store and the ledger; training runs; the report
+        and tables (by default ``leaderboard/paper``, or ``leaderboard/paper-grid<N>`` on a
+        reduced grid). Grids can share ``data``, ``results`` and ``checkpoints``.
     grid : int
         Steps per Euler axis of the datasets (the paper's 24; 12 is the quick path).
     specs : dict, optional
@@ -499,6 +507,8 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         raise SpecError("--seeds", seeds, "an integer from 1 to 100 (seeds 0 .. N-1)")
     resolve_device(device)
     specs = {p: (specs or {}).get(p) or protocol_spec(p, grid) for p in protocols}
+    if out is None:
+        out = Path("leaderboard") / ("paper" if grid == PAPER_GRID else f"paper-grid{grid}")
     scale = min(1.0, max(frames(s) for s in specs.values()) / PAPER_GRID ** 3)
     pose_samples = pose_samples or max(1, round(POSE_SAMPLES * scale))
     unet_samples = unet_samples or max(1, round(UNET_SAMPLES * scale))
@@ -516,16 +526,15 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         again = [s.key for s in todo if s.key in result.ran]
         if again:          # a stage whose outputs vanished as it finished: stop rather than loop
             raise RuntimeError(f"reproduce: stage {again[0]} ran but its outputs are missing")
-        total_left = sum(plan.estimate(s) for s in todo)
         for i, stage in enumerate(todo, 1):
             t0 = time.perf_counter()
+            left = sum(plan.estimate(s) for s in todo[i - 1:])      # the rates measured so far
             echo(f"[{i}/{len(todo)}] {stage.protocol}: {stage.what} (~{_duration(plan.estimate(stage))}; "
-                 f"~{_duration(total_left)} left)")
+                 f"~{_duration(left)} left)")
             outputs = stage.action()
             seconds = time.perf_counter() - t0
             plan.ledger.finish(stage, outputs, seconds)
             result.ran.append(stage.key)
-            total_left = max(0.0, total_left - plan.estimate(stage))
             echo(f"    done in {_duration(seconds)}" + (f": {outputs['summary']}" if outputs.get("summary") else ""))
         plan.build()                 # stages that the finished ones made possible (the curve's best variant)
         result.not_run = list(plan.not_run)
@@ -548,8 +557,10 @@ def write_report(plan: Plan) -> Path:
 
     from .curve import write_learning_curve
 
-    build_leaderboard(plan.results, plan.out)
+    datasets = {p: plan.specs[p].dataset_id for p in plan.specs}
+    build_leaderboard(plan.results, plan.out, datasets.values())
     if "rsobench" in plan.specs:
-        write_learning_curve(plan.results, plan.out, plan.specs["rsobench"].dataset_id)
-    return write_findings(plan.results, plan.out, {p: plan.specs[p].dataset_id for p in plan.specs},
-                          plan.ledger.entries, plan.not_run, {p: plan.folder(p) for p in plan.specs})
+        write_learning_curve(plan.results, plan.out, datasets["rsobench"])
+    stages = {s.key: plan.ledger.entries[s.key] for s in plan.stages if s.key in plan.ledger.entries}
+    return write_findings(plan.results, plan.out, datasets, stages, plan.not_run,
+                          {p: plan.folder(p) for p in plan.specs})

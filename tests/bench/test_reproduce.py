@@ -20,10 +20,10 @@ from conftest import spec_dict
 TINY = dict(seeds=1, device="cpu", progress=False, curve_sizes=(6,), pose_samples=16, unet_samples=16)
 
 
-def tiny_specs() -> dict:
+def tiny_specs(suffix: str = "") -> dict:
     """The tiny grid under each protocol's split (same renders as iss-tiny)."""
     grouped, random = spec_dict(), spec_dict()
-    grouped["name"], random["name"] = "iss-tiny-grouped", "iss-tiny-random"
+    grouped["name"], random["name"] = f"iss-tiny-grouped{suffix}", f"iss-tiny-random{suffix}"
     random["splits"]["method"] = "random"
     return {"paper": spec_from_dict(random), "rsobench": spec_from_dict(grouped)}
 
@@ -47,9 +47,10 @@ def test_the_plan_comes_first_and_every_stage_runs(run):
     assert any(line.startswith("  to do: ") for line in lines) and any("not run here: resnet50-svd" in line
                                                                        for line in lines)
     keys = set(result.ran)
-    assert {"paper/restore/gk-tikhonov/iterations=3", "rsobench/restore/gk-tikhonov", "paper/train/gk-unet",
-            "rsobench/train/resnet18-svd/none/rotation=euler/seed0",
-            "rsobench/evaluate/nearest-train/none/train_samples=6"} <= keys
+    random, grouped = "iss-tiny-random-1.0.0", "iss-tiny-grouped-1.0.0"
+    assert {f"{random}/restore/gk-tikhonov/iterations=3", f"{grouped}/restore/gk-tikhonov", f"{random}/train/gk-unet",
+            f"{grouped}/train/resnet18-svd/none/rotation=euler/seed0",
+            f"{grouped}/evaluate/nearest-train/none/train_samples=6"} <= keys
     best_curve = [k for k in keys if "train_samples=6" in k and "/none/" not in k]
     assert best_curve, "the learning curve on the best variant, planned once the variants were scored"
     assert not result.reused and result.report == folders["out"] / "REPORT.md"
@@ -81,6 +82,25 @@ def test_a_resumed_run_recomputes_nothing_and_a_lost_output_only_its_stage(run):
     todo = [line for line in lines[0].splitlines() if " to do, ~" in line]
     assert len(todo) == 1 and "nearest-train on none " in todo[0] and todo[0].lstrip().startswith("rsobench")
     assert len(ledger) > 1000
+
+
+def test_another_grid_in_the_same_folders_reuses_none_of_its_stages(run):
+    result, folders, _ = run
+    other = tiny_specs("-other")
+    lines: list[str] = []
+    reproduce(("paper", "rsobench"), specs=other, echo=lines.append, plan_only=True, **folders, **TINY)
+    assert " 0 of " in lines[0].splitlines()[0]
+    stems = {p.name.split("-1.0.0-")[0] for p in folders["out"].glob("*.md") if "-1.0.0-" in p.name}
+    assert stems == {"iss-tiny-random", "iss-tiny-grouped"}
+
+
+def test_the_budgets_and_times_in_the_report_come_from_the_ledger(run):
+    result, _, _ = run
+    report = result.report.read_text()
+    budgets = report.split("## Training budgets")[1].split("##")[0]
+    assert "| rsobench | resnet18-svd (learning curve) |" in budgets and "| paper | unet |" in budgets
+    times = report.split("## Stage times (measured)")[1].split("##")[0]
+    assert f"| all |  | {len(result.ran)} |" in times
 
 
 def test_the_leakage_figure_equals_a_direct_count(run):

@@ -56,6 +56,7 @@ import pandas as pd
 from ..dataset.layout import ROTATION_COLUMNS
 from ..errors import SpecError
 from ..files import atomic_write, copy_file
+from ..methods.registry import baseline_params
 from ..figures import STRETCH, new_figure, object_window, save_figure, show_image
 from .compare import error_matrix, paired_difference, shared_images
 from .pose_analysis import PRED_COLUMNS, error_figure, error_summary
@@ -156,10 +157,17 @@ def is_oracle(record: dict) -> bool:
 def row_label(record: dict) -> str:
     """A pose row's label: the method (``-<preset>`` for a learned one), then the settings
     it changed from the preset in brackets, without the seed: ``resnet18-svd-cpu
-    [rotation=quat]``. A control's label is its method label."""
-    if not record.get("checkpoint"):
-        return record["method"]["label"]
+    [rotation=quat]``. A control's label is its name, then the settings it changed from
+    its shipped defaults in brackets: ``nearest-train [train_samples=800]``."""
     params = record["method"].get("params", {})
+    if not record.get("checkpoint"):
+        name = record["method"].get("name") or record["method"]["label"]
+        defaults = baseline_params(name)
+        settings = {k: v for k, v in params.items() if k not in NOT_VARIANT}
+        changed = {k: v for k, v in settings.items() if k in defaults and defaults[k] != v}
+        if record["method"]["label"] == name or not changed or not settings.keys() <= defaults.keys():
+            return record["method"]["label"]          # as shipped, or settings the defaults do not name
+        return f"{name} [{', '.join(f'{k}={_value(v)}' for k, v in sorted(changed.items()))}]"
     changed = {k: v for k, v in params.items() if k not in NOT_VARIANT}
     base = f"{_family(record)}-{params['preset']}" if params.get("preset") else record["method"]["label"]
     if not changed:

@@ -66,6 +66,10 @@ def test_the_report_has_every_claim_and_the_paper_protocol_is_the_papers(run):
     assert (board / "iss-tiny-random-1.0.0-nominal-test-recovery.md").is_file()
     assert (board / "iss-tiny-grouped-1.0.0-nominal-test-pose.md").is_file()
     assert (board / "iss-tiny-grouped-1.0.0-nominal-test-pose-learning-curve.md").is_file()
+    pose_main = (board / "iss-tiny-grouped-1.0.0-nominal-test-pose.md").read_text()
+    errors = (board / "iss-tiny-grouped-1.0.0-nominal-test-pose-errors.md").read_text()
+    assert "| nearest-train | none |" in pose_main and "nearest-train-" not in pose_main   # the curve's are not rows
+    assert "| nearest-train [train_samples=6] | none |" in errors       # a control's change named, not hashed
     paper_gk = (board / "iss-tiny-random-1.0.0-nominal-test-recovery.md").read_text()
     assert "-oracle-noise" in paper_gk          # the paper protocol's recoveries get the true noise figure
 

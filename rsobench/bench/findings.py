@@ -279,18 +279,25 @@ def claim_leakage_pose(protocols: dict) -> Claim:
               "a random 80/10/10 split of the 13,824 renders")
     paper, ours = protocols.get("paper"), protocols.get("rsobench")
     for name, data in protocols.items():
-        if data.folder is not None:
-            c.figures[name] = f"{100 * leakage(data.folder):.1f}% of test images have their rotation in train"
+        parts = [f"{100 * leakage(data.folder):.1f}% of test images have their rotation in train"
+                 if data.folder is not None else ""]
+        nearest = data.pose_row("none", "nearest-train")
+        if nearest:
+            parts.append(f"nearest-train on none {_pooled_errors(nearest).mean():.3f} rad")
+        if data.pose_row("none"):
+            parts.append(f"{RECIPE} on none {_pose_text(data.pose_row('none'))}")
+        if any(parts):
+            c.figures[name] = "; ".join(filter(None, parts))
     if paper is None or ours is None or not paper.pose_row("none", "nearest-train") \
             or not ours.pose_row("none", "nearest-train"):
         c.why_not = "both protocols' nearest-train rows on none"
         return c
     nearest = unpaired_difference(_pooled_errors(paper.pose_row("none", "nearest-train")),
                                   _pooled_errors(ours.pose_row("none", "nearest-train")))
-    text = f"nearest-train on none, paper - rsobench: {_interval(nearest)} rad"
+    text = f"paper - rsobench: nearest-train {_interval(nearest)} rad"
     if paper.pose_row("none") and ours.pose_row("none"):
         learned = unpaired_difference(_pooled_errors(paper.pose_row("none")), _pooled_errors(ours.pose_row("none")))
-        text += f"; {RECIPE} on none: {_interval(learned)} rad"
+        text += f", {RECIPE} {_interval(learned)} rad"
     c.figures["paper"] = "; ".join(filter(None, [c.figures.get("paper"), text]))
     # the random split measures generalisation when the lookup gains nothing from it
     c.holds["rsobench"] = nearest.verdict != "helps"

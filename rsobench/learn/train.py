@@ -14,8 +14,9 @@ every epoch. What a method trains on, its loss and its val metric are a *job*:
 A run lives in ``<out>/<dataset_id>/<condition>/<label>/`` (recovery) or
 ``<out>/<dataset_id>/<condition>/pose/<recovery_label>/<label>/`` (pose), where the label
 is ``<method>-<preset>`` with a hash of the settings that differ from the preset's:
-``last.pt`` after every epoch, ``best.pt`` at the best val metric, ``log.csv`` (one row
-per epoch). Every random draw comes from a generator seeded by (seed, epoch) and
+``last.pt`` after every epoch (with the optimiser's state until the run finishes, which
+then drops it: a finished run never resumes, and the state is 2/3 of a ResNet's file),
+``best.pt`` at the best val metric, ``log.csv`` (one row per epoch). Every random draw comes from a generator seeded by (seed, epoch) and
 deterministic algorithms are on while training (with ``deterministic = true`` also
 instead of oneDNN's convolutions, whose rounding may differ between processes), so a run
 killed at any moment and started again with the same command resumes from ``last.pt``
@@ -266,8 +267,12 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
         previous = load_checkpoint(last_path, "checkpoint", job.method)
         _check_resumable(previous, job.provenance, settings, last_path, job.method)
         job.model.load_state_dict(previous["model_state"])
-        optimizer.load_state_dict(previous["optimizer_state"])
         state = {k: previous[k] for k in state}
+        if "optimizer_state" in previous:
+            optimizer.load_state_dict(previous["optimizer_state"])
+        elif not _finished(state, settings):
+            raise SpecError("checkpoint", str(last_path), "the last.pt of a finished run, or one that holds the "
+                                                          "optimiser's state to resume from")
         resumed_from = state["epoch"]
     job.model.to(device)
     _move_optimizer(optimizer, device)
@@ -278,7 +283,7 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
     # (measured for the U-Net: val losses 1e-9 apart after a resume); torch's own do not
     torch.backends.mkldnn.enabled = not settings.deterministic
     try:
-        while state["epoch"] < settings.epochs and state["stale_epochs"] < settings.patience:
+        while not _finished(state, settings):
             epoch = state["epoch"] + 1
             t0 = time.perf_counter()
             steps = math.ceil(job.train_size / settings.batch_size)
@@ -319,9 +324,11 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                           "settings": asdict(settings),
                           "versions": {"rsobench": __version__, "torch": str(torch.__version__)},
                           "device": str(device)}
+            inference = {k: v for k, v in checkpoint.items() if k != "optimizer_state"}
             if improved:           # for inference: the optimiser's state (2/3 of a ResNet's file) stays in last.pt
-                save_checkpoint(best_path, {k: v for k, v in checkpoint.items() if k != "optimizer_state"})
-            save_checkpoint(last_path, checkpoint)
+                save_checkpoint(best_path, inference)
+            # a finished run never resumes: its last.pt keeps the weights and the state, not the optimiser's
+            save_checkpoint(last_path, inference if _finished(state, settings) else checkpoint)
             _write_log(log_path, ("epoch", "train_loss", *job.log_columns, "seconds"), state["val_curve"])
     finally:
         torch.use_deterministic_algorithms(saved_flags[0])
@@ -341,6 +348,11 @@ def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, 
     if not same_data or not same_settings:
         raise SpecError("--out", str(path.parent), "a folder without another run's checkpoint: this last.pt is of "
                                                    "other data or settings; remove it or choose another --out")
+
+
+def _finished(state: dict, settings) -> bool:
+    """All epochs run, or stopped early (``patience`` epochs without a better val metric)."""
+    return state["epoch"] >= settings.epochs or state["stale_epochs"] >= settings.patience
 
 
 def _move_optimizer(optimizer, device) -> None:

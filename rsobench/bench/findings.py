@@ -248,7 +248,15 @@ def claim_euler_angles(protocols: dict) -> Claim:
 
 
 def claim_psnr(protocols: dict) -> Claim:
-    c = Claim(8, "PSNR 79.90 dB (U-Net) and 79.80 dB (GK-Tikhonov + U-Net)", "79.90 and 79.80 dB")
+    # the paper's own MSE gives its PSNR's convention: a per-image mean of PSNRs is at least
+    # the PSNR of the mean MSE (Jensen), so the peak is the one that brings the latter just below
+    of_mean = {peak: [10 * np.log10(peak ** 2 / PAPER[f"{k}_mse"]) for k in ("unet", "gk_unet")]
+               for peak in (1.0, PAPER_PEAK)}
+    c = Claim(8, "PSNR 79.90 dB (U-Net) and 79.80 dB (GK-Tikhonov + U-Net)",
+              f"79.90 and 79.80 dB; the paper's MSEs give {of_mean[PAPER_PEAK][0]:.2f} and "
+              f"{of_mean[PAPER_PEAK][1]:.2f} dB at peak 255 of the mean MSE (a per-image mean is higher), "
+              f"{of_mean[1.0][0]:.2f} and {of_mean[1.0][1]:.2f} dB at peak 1: the paper's figures are peak 255 on "
+              "[0, 1] images, averaged per image")
     for name, data in protocols.items():
         if "unet" not in data.recovery:
             continue

@@ -77,3 +77,5 @@ def test_the_psnr_claim_names_the_convention_that_gives_the_paper_figure():
     assert "30.00 dB (peak 1" in claim.figures["rsobench"] and "78.13 dB (peak 255, per-image mean" in \
         claim.figures["rsobench"]
     assert claim_psnr({}).verdict() == "not testable here: no U-Net recovery record"
+    # the paper's own MSE of 8.36e-4 at peak 255: 10 log10(255^2 / 8.36e-4) = 78.91 dB; at peak 1, 30.78
+    assert "78.91 and 78.73 dB at peak 255" in claim.paper and "30.78 and 30.59 dB at peak 1" in claim.paper

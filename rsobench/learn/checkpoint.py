@@ -3,8 +3,8 @@
 A checkpoint (``torch.save`` of plain data and tensors, read back with
 ``weights_only=True``) holds: ``format``, ``method``, ``model_config`` (the
 architecture), ``model_state``, ``optimizer_state`` (Adam inside Lookahead, with the
-slow weights; in the ``last.pt`` of an unfinished run only, which a resumed run reads:
-``best.pt`` is for inference), ``epoch`` (finished epochs), the early-stopping state (``selection``: the val metric,
+slow weights; in ``last.pt`` only, which a resumed run reads: ``best.pt`` is for
+inference), ``epoch`` (finished epochs), the early-stopping state (``selection``: the val metric,
 ``best_val``, ``best_epoch``), ``dataset`` (id and spec sha256 of the training data),
 ``condition``, ``split_sizes``, ``input`` (which recovery produced the training inputs,
 and the sha256 of those images), ``frame_size`` (height, width of the training frames;

@@ -14,9 +14,10 @@ every epoch. What a method trains on, its loss and its val metric are a *job*:
 A run lives in ``<out>/<dataset_id>/<condition>/<label>/`` (recovery) or
 ``<out>/<dataset_id>/<condition>/pose/<recovery_label>/<label>/`` (pose), where the label
 is ``<method>-<preset>`` with a hash of the settings that differ from the preset's:
-``last.pt`` after every epoch (with the optimiser's state until the run finishes, which
-then drops it: a finished run never resumes, and the state is 2/3 of a ResNet's file),
-``best.pt`` at the best val metric, ``log.csv`` (one row per epoch). Every random draw comes from a generator seeded by (seed, epoch) and
+``last.pt`` after every epoch, ``best.pt`` at the best val metric, ``log.csv`` (one row
+per epoch). A finished run can be extended (more epochs, the same settings otherwise)
+from its ``last.pt``; one that holds the weights alone, without the optimiser's state,
+ends a run that is finished and is refused for one that must go on. Every random draw comes from a generator seeded by (seed, epoch) and
 deterministic algorithms are on while training (with ``deterministic = true`` also
 instead of oneDNN's convolutions, whose rounding may differ between processes), so a run
 killed at any moment and started again with the same command resumes from ``last.pt``
@@ -270,9 +271,10 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
         state = {k: previous[k] for k in state}
         if "optimizer_state" in previous:
             optimizer.load_state_dict(previous["optimizer_state"])
-        elif not _finished(state, settings):
-            raise SpecError("checkpoint", str(last_path), "the last.pt of a finished run, or one that holds the "
-                                                          "optimiser's state to resume from")
+        elif not _finished(state, settings):      # weights alone (a best.pt copied, a file slimmed to save disk)
+            raise SpecError("--out", str(last_path), "a last.pt that holds the optimiser's state, to resume or extend "
+                                                     "the run bit for bit (this one has the weights alone: remove it "
+                                                     "to train again)")
         resumed_from = state["epoch"]
     job.model.to(device)
     _move_optimizer(optimizer, device)
@@ -324,11 +326,9 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                           "settings": asdict(settings),
                           "versions": {"rsobench": __version__, "torch": str(torch.__version__)},
                           "device": str(device)}
-            inference = {k: v for k, v in checkpoint.items() if k != "optimizer_state"}
             if improved:           # for inference: the optimiser's state (2/3 of a ResNet's file) stays in last.pt
-                save_checkpoint(best_path, inference)
-            # a finished run never resumes: its last.pt keeps the weights and the state, not the optimiser's
-            save_checkpoint(last_path, inference if _finished(state, settings) else checkpoint)
+                save_checkpoint(best_path, {k: v for k, v in checkpoint.items() if k != "optimizer_state"})
+            save_checkpoint(last_path, checkpoint)
             _write_log(log_path, ("epoch", "train_loss", *job.log_columns, "seconds"), state["val_curve"])
     finally:
         torch.use_deterministic_algorithms(saved_flags[0])

@@ -85,12 +85,15 @@ def test_killed_run_resumes_to_the_same_weights(tiny_dataset, tmp_path):
     ours, theirs = load_checkpoint(resumed.last)["model_state"], load_checkpoint(whole.last)["model_state"]
     assert all(torch.equal(ours[k], theirs[k]) for k in theirs)
     assert list(tmp_path.rglob("*.tmp")) == []
-    assert "optimizer_state" not in load_checkpoint(resumed.last)      # a finished run's last.pt is slim
+    # a last.pt with the weights alone (slimmed to save disk) ends a finished run, and refuses to extend it
+    slim = {k: v for k, v in load_checkpoint(resumed.last).items() if k not in ("optimizer_state", "format")}
+    save_checkpoint(resumed.last, slim)
     again = train("unet", tiny_dataset, epochs=5, params=params, out=tmp_path / "killed", results=tmp_path / "r",
                   progress=False)
-    assert again.resumed_from == 5 and again.epochs == 5              # and returns at once
-    weights = load_checkpoint(again.last)["model_state"]
-    assert all(torch.equal(weights[k], theirs[k]) for k in theirs)
+    assert again.resumed_from == 5 and again.epochs == 5
+    with pytest.raises(SpecError, match="a last.pt that holds the optimiser's state, to resume or extend"):
+        train("unet", tiny_dataset, epochs=6, params=params, out=tmp_path / "killed", results=tmp_path / "r",
+              progress=False)
 
 
 def test_bad_checkpoints_give_one_line_errors(trained, tmp_path, tiny_dataset):

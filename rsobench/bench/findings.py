@@ -287,15 +287,16 @@ def claim_leakage_pose(protocols: dict) -> Claim:
               "a random 80/10/10 split of the 13,824 renders")
     paper, ours = protocols.get("paper"), protocols.get("rsobench")
     for name, data in protocols.items():
-        parts = [f"{100 * leakage(data.folder):.1f}% of test images have their rotation in train"
-                 if data.folder is not None else ""]
-        nearest = data.pose_row("none", "nearest-train")
-        if nearest:
-            parts.append(f"nearest-train on none {_pooled_errors(nearest).mean():.3f} rad")
+        parts = []
+        if data.folder is not None:
+            parts.append(f"{100 * leakage(data.folder):.1f}% of test images have their rotation in train")
+        if data.pose_row("none", "nearest-train"):
+            parts.append(f"nearest-train on none {_pooled_errors(data.pose_row('none', 'nearest-train')).mean():.3f} "
+                         "rad")
         if data.pose_row("none"):
             parts.append(f"{RECIPE} on none {_pose_text(data.pose_row('none'))}")
-        if any(parts):
-            c.figures[name] = "; ".join(filter(None, parts))
+        if parts:
+            c.figures[name] = "; ".join(parts)
     if paper is None or ours is None or not paper.pose_row("none", "nearest-train") \
             or not ours.pose_row("none", "nearest-train"):
         c.why_not = "both protocols' nearest-train rows on none"

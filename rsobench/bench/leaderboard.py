@@ -55,9 +55,9 @@ import pandas as pd
 
 from ..dataset.layout import ROTATION_COLUMNS
 from ..errors import SpecError
+from ..figures import STRETCH, new_figure, object_window, save_figure, show_image
 from ..files import atomic_write, copy_file
 from ..methods.registry import baseline_params
-from ..figures import STRETCH, new_figure, object_window, save_figure, show_image
 from .compare import error_matrix, paired_difference, shared_images
 from .pose_analysis import PRED_COLUMNS, error_figure, error_summary
 from .records import find_records, load_record, split_dir

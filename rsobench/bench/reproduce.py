@@ -137,8 +137,7 @@ class Ledger:
 
     def finish(self, stage: Stage, outputs: dict, seconds: float) -> None:
         self.entries[stage.key] = {"protocol": stage.protocol, "kind": stage.kind, "rate": stage.rate,
-                                   "units": stage.units,
-                                   "seconds": seconds, "outputs": outputs,
+                                   "units": stage.units, "seconds": seconds, "outputs": outputs,
                                    "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         write_json(self.path, {"stages": self.entries})
 

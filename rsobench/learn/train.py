@@ -17,11 +17,12 @@ is ``<method>-<preset>`` with a hash of the settings that differ from the preset
 ``last.pt`` after every epoch, ``best.pt`` at the best val metric, ``log.csv`` (one row
 per epoch). A finished run can be extended (more epochs, the same settings otherwise)
 from its ``last.pt``; one that holds the weights alone, without the optimiser's state,
-ends a run that is finished and is refused for one that must go on. Every random draw comes from a generator seeded by (seed, epoch) and
-deterministic algorithms are on while training (with ``deterministic = true`` also
-instead of oneDNN's convolutions, whose rounding may differ between processes), so a run
-killed at any moment and started again with the same command resumes from ``last.pt``
-and ends with the same weights, bit for bit, as an uninterrupted run on the same CPU.
+ends a run that is finished and is refused for one that must go on. Every random draw
+comes from a generator seeded by (seed, epoch) and deterministic algorithms are on while
+training (with ``deterministic = true`` also instead of oneDNN's convolutions, whose
+rounding may differ between processes), so a run killed at any moment and started again
+with the same command resumes from ``last.pt`` and ends with the same weights, bit for
+bit, as an uninterrupted run on the same CPU.
 """
 
 from __future__ import annotations

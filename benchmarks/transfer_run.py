@@ -3,7 +3,7 @@
 
 Usage: python benchmarks/transfer_run.py [--data data] [--results results-transfer]
        [--checkpoints checkpoints-transfer] [--board leaderboard] [--seeds 0 1 2]
-       [--skip-in-domain]
+       [--steps 1 2 3 4 5 6] [--in-domain COLUMN ...]
 
 Columns: the five conditions of ``iss-small`` 1.1.0, the high pass (``iss-small-high``) and
 the five conditions of the rocket body (``sl16-small``); each dataset is generated first
@@ -14,18 +14,21 @@ the five conditions of the rocket body (``sl16-small``); each dataset is generat
 2. ``unet`` and ``gk-unet`` trained on ``iss-small-1.1.0/nominal`` (one run a seed), scored
    on every column;
 3. ``resnet18-svd`` on ``none`` trained there (a run a seed), scored on the station's
-   columns (a pose means something only for the object it was learnt on);
-   ``nearest-train`` on every column (it fits each column's own train split);
-4. ``resnet18-svd`` trained on ``sl16-small/nominal`` (a run a seed), scored on the rocket
-   body's columns;
-5. unless ``--skip-in-domain``: ``unet`` and ``gk-unet`` retrained on every other column
-   (a run a seed), scored there: each column's in-domain reference;
+   columns (a pose means something only for the object it was learnt on), and
+   ``nearest-train`` on each of them (it fits each column's own train split);
+4. the same for the rocket body: ``resnet18-svd`` trained on ``sl16-small/nominal``,
+   scored on its columns, and ``nearest-train`` on each;
+5. ``unet`` and ``gk-unet`` retrained on every other column (or on the ``--in-domain``
+   columns, named ``<dataset_id>/<condition>``; a run a seed), scored there: each column's
+   in-domain reference;
 6. the leaderboard of every record under ``--results`` (its tables per dataset and
    condition, and ``iss-small-1.1.0-nominal-test-transfer.{md,csv,png}``).
 
-Every stage reuses what is done (trainings resume or return at once, restorations come
-from the store), so the same command continues an interrupted run. One line per stage;
-the last line gives the wall time.
+``--steps`` runs some of the steps (the datasets are always generated or found first): for
+example ``--steps 1 2 3 4 6`` leaves out the retrained references, ``--steps 5 6`` adds
+them to a finished run. Every stage reuses what is done (trainings resume or return at
+once, restorations come from the store), so the same command continues an interrupted
+run. One line per stage; the last line gives the wall time.
 """
 
 from __future__ import annotations
@@ -53,7 +56,8 @@ def columns(folder: Path) -> list[tuple[Path, str]]:
     return [(folder, condition) for condition in load_manifest(folder)["conditions"]]
 
 
-def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[int], in_domain: bool) -> None:
+def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[int], steps: set[int],
+        in_domain: list[str] | None = None) -> None:
     t0 = time.perf_counter()
     folders = {}
     for name in (STATION, HIGH_PASS, ROCKET_BODY):
@@ -65,21 +69,34 @@ def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[i
     station = columns(folders[STATION]) + columns(folders[HIGH_PASS])
     body = columns(folders[ROCKET_BODY])
     reference = folders[STATION]
+    retrained = [(folder, condition) for folder, condition in station + body
+                 if (folder, condition) != (reference, REFERENCE_CONDITION)]
+    if in_domain is not None:
+        known = {f"{folder.name}/{condition}": (folder, condition) for folder, condition in retrained}
+        unknown = [c for c in in_domain if c not in known]
+        if unknown:
+            raise SystemExit(f"error: --in-domain {' '.join(unknown)}: not a column to retrain in; "
+                             f"allowed: {', '.join(known)}")
+        retrained = [known[c] for c in in_domain]
     common = {"out": results, "progress": False}
 
-    for folder, condition in station + body:
-        for method in CLASSICAL:
-            record = evaluate(method, folder, condition=condition, **common).record
-            _line("recovery", t0, f"{folder.name}/{condition}: {_recovery_line(record)}")
-    for method in UNETS:
-        for seed in seeds:
-            trained = train(method, reference, condition=REFERENCE_CONDITION, seed=seed, out=checkpoints,
-                            results=results, progress=False)
-            for folder, condition in station + body:
-                record = evaluate(method, folder, condition=condition, params={"checkpoint": str(trained.best)},
-                                  **common).record
-                _line("recovery", t0, f"{folder.name}/{condition}: {_recovery_line(record)} (seed {seed})")
-    for home, targets in ((reference, station), (folders[ROCKET_BODY], body)):
+    if 1 in steps:
+        for folder, condition in station + body:
+            for method in CLASSICAL:
+                record = evaluate(method, folder, condition=condition, **common).record
+                _line("recovery", t0, f"{folder.name}/{condition}: {_recovery_line(record)}")
+    if 2 in steps:
+        for method in UNETS:
+            for seed in seeds:
+                trained = train(method, reference, condition=REFERENCE_CONDITION, seed=seed, out=checkpoints,
+                                results=results, progress=False)
+                for folder, condition in station + body:
+                    record = evaluate(method, folder, condition=condition, params={"checkpoint": str(trained.best)},
+                                      **common).record
+                    _line("recovery", t0, f"{folder.name}/{condition}: {_recovery_line(record)} (seed {seed})")
+    for step, home, targets in ((3, reference, station), (4, folders[ROCKET_BODY], body)):
+        if step not in steps:
+            continue
         for seed in seeds:
             trained = train(POSE_METHOD, home, condition=REFERENCE_CONDITION, seed=seed, out=checkpoints,
                             results=results, progress=False)
@@ -88,13 +105,11 @@ def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[i
                                   **common).record
                 _line("pose", t0, f"{folder.name}/{condition}: {_pose_line(record)} (seed {seed}, "
                                   f"{trained.epochs} epochs)")
-    for folder, condition in station + body:
-        record = evaluate("nearest-train", folder, condition=condition, **common).record
-        _line("pose", t0, f"{folder.name}/{condition}: {_pose_line(record)}")
-    if in_domain:
-        for folder, condition in station + body:
-            if (folder, condition) == (reference, REFERENCE_CONDITION):
-                continue
+        for folder, condition in targets:
+            record = evaluate("nearest-train", folder, condition=condition, **common).record
+            _line("pose", t0, f"{folder.name}/{condition}: {_pose_line(record)}")
+    if 5 in steps:
+        for folder, condition in retrained:
             for method in UNETS:
                 for seed in seeds:
                     trained = train(method, folder, condition=condition, seed=seed, out=checkpoints,
@@ -102,8 +117,9 @@ def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[i
                     record = evaluate(method, folder, condition=condition, params={"checkpoint": str(trained.best)},
                                       **common).record
                     _line("in domain", t0, f"{folder.name}/{condition}: {_recovery_line(record)} (seed {seed})")
-    build_leaderboard(results, board)
-    _line("done", t0, f"leaderboard in {board}; wall time {(time.perf_counter() - t0) / 60:.1f} min")
+    if 6 in steps:
+        build_leaderboard(results, board)
+        _line("done", t0, f"leaderboard in {board}; wall time {(time.perf_counter() - t0) / 60:.1f} min")
 
 
 def main() -> None:
@@ -113,9 +129,12 @@ def main() -> None:
     parser.add_argument("--checkpoints", default="checkpoints-transfer", type=Path)
     parser.add_argument("--board", default="leaderboard", type=Path)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
-    parser.add_argument("--skip-in-domain", action="store_true", help="leave out step 5 (the retrained references)")
+    parser.add_argument("--steps", nargs="+", type=int, choices=range(1, 7), default=list(range(1, 7)),
+                        help="the steps to run (default all; see the usage above)")
+    parser.add_argument("--in-domain", nargs="+", metavar="COLUMN",
+                        help="step 5 on these columns only (<dataset_id>/<condition>; default every other column)")
     args = parser.parse_args()
-    run(args.data, args.results, args.checkpoints, args.board, args.seeds, not args.skip_in_domain)
+    run(args.data, args.results, args.checkpoints, args.board, args.seeds, set(args.steps), args.in_domain)
 
 
 if __name__ == "__main__":

@@ -41,7 +41,7 @@ condition and split, with ``<stem> = <dataset_id>-<condition>-<split>``:
 
 and, per split, where some records are transfer results (a learned method scored outside
 the dataset and condition it learnt in), ``<reference>-<split>-transfer.{md,csv,png}``
-(:mod:`rsobench.bench.transfer`).
+and its paired comparisons ``-transfer-paired.{md,csv}`` (:mod:`rsobench.bench.transfer`).
 """
 
 from __future__ import annotations
@@ -588,14 +588,17 @@ def build_leaderboard(results: str | Path = "results", out: str | Path = "leader
         if pose:
             texts.append(_pose_outputs(pose, out, stem, dataset_id, condition, split))
     for split in sorted({key[2] for key in groups}):
-        texts.append(_transfer_outputs([r for key, (_, r) in latest.items() if key[2] == split], out, split))
+        texts.append(_transfer_outputs([item for key, item in latest.items() if key[2] == split], out, split))
     return "\n".join(text for text in texts if text)
 
 
-def _transfer_outputs(records: list[dict], out: Path, split: str) -> str:
-    """``<reference>-<split>-transfer.{md,csv,png}`` when some records are transfer results."""
-    from .transfer import heat_map, reference_domain, transfer_frame, transfer_markdown
+def _transfer_outputs(items: list[tuple[Path, dict]], out: Path, split: str) -> str:
+    """``<reference>-<split>-transfer.{md,csv,png}`` and ``-transfer-paired.{md,csv}`` when
+    some records are transfer results."""
+    from .transfer import (heat_map, reference_domain, transfer_frame, transfer_markdown, transfer_paired_frame,
+                           transfer_paired_markdown)
 
+    records = [r for _, r in items]
     reference = reference_domain(records)
     if reference is None:
         return ""
@@ -606,7 +609,10 @@ def _transfer_outputs(records: list[dict], out: Path, split: str) -> str:
     markdown = transfer_markdown(frame, title, reference)
     _write_md_csv(stem, frame, markdown)
     heat_map(frame, stem.with_name(stem.name + ".png"), title)
-    return markdown
+    paired = transfer_paired_frame(items, reference)
+    paired_text = transfer_paired_markdown(paired, f"Transfer, paired: {split} split")
+    _write_md_csv(stem.with_name(stem.name + "-paired"), paired, paired_text)
+    return markdown + "\n" + paired_text
 
 
 def _copy_record(path: Path, record: dict, results: Path, copies: Path) -> None:

@@ -20,15 +20,19 @@ the record means, with the std over seeds. ``ratio`` is a cell over its column's
 (recovery: whether the method still helps) or over the row's value in the domain its
 model learnt in (pose: how far it falls; controls: over the reference domain); both go
 into the heat map. ``rank`` orders the rows of a column (recovery: by footprint MSE,
-in-domain rows left out).
+in-domain rows left out). :func:`transfer_paired_frame` says which differences are
+measurable: paired on the same test images, seeds pooled.
 """
 
 from __future__ import annotations
+
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from ..figures import new_figure, save_figure
+from .compare import error_matrix, paired_difference, shared_images
 from .leaderboard import RECOVERY_ORDER, _order, is_oracle, row_label
 
 IN_DOMAIN = "in domain"
@@ -66,6 +70,28 @@ def reference_domain(records: list[dict]) -> str | None:
     return None if domains.empty else str(domains.value_counts().index[0])
 
 
+def _sources(records: list[dict]) -> dict[tuple[str, str], set[str]]:
+    """(task, base label) -> the domains its transfer results learnt in."""
+    sources: dict[tuple[str, str], set[str]] = {}
+    for r in records:
+        if r.get("trained_in"):
+            sources.setdefault((r["task"], _base_label(r)), set()).add(domain_name(**r["trained_in"]))
+    return sources
+
+
+def _row(record: dict, sources: dict[tuple[str, str], set[str]]) -> str | None:
+    """A record's row (see :func:`transfer_frame`); None for the oracles, which are no row."""
+    if (record["task"] == "pose" and is_oracle(record)) or (record["task"] == "recovery"
+                                                            and record["method"]["label"] == "clean"):
+        return None
+    base, domain = _base_label(record), trained_domain(record)
+    if domain is None:
+        return base
+    if domain in sources.get((record["task"], base), ()):
+        return f"{base} (trained in {domain})"
+    return f"{base} ({IN_DOMAIN})"
+
+
 def transfer_frame(records: list[dict], reference: str) -> pd.DataFrame:
     """One row per (task, row, column, metric): the seed-pooled cell, its seed std and
     count, the domain its model learnt in, its ratio and its rank (see the module docstring).
@@ -73,21 +99,12 @@ def transfer_frame(records: list[dict], reference: str) -> pd.DataFrame:
     A learned method's row is ``<label> (trained in <domain>)`` for a domain it was scored
     outside of (its transfer results and its own domain's), and ``<label> (in domain)``
     for the runs retrained in each column and scored only there."""
-    sources: dict[tuple[str, str], set[str]] = {}
-    for r in records:
-        if r.get("trained_in"):
-            sources.setdefault((r["task"], _base_label(r)), set()).add(domain_name(**r["trained_in"]))
+    sources = _sources(records)
     cells: dict[tuple, list[float]] = {}
     for r in records:
-        if (r["task"] == "pose" and is_oracle(r)) or (r["task"] == "recovery" and r["method"]["label"] == "clean"):
+        row, domain = _row(r, sources), trained_domain(r)
+        if row is None:
             continue
-        base, domain = _base_label(r), trained_domain(r)
-        if domain is None:
-            row = base
-        elif domain in sources.get((r["task"], base), ()):
-            row = f"{base} (trained in {domain})"
-        else:
-            row = f"{base} ({IN_DOMAIN})"
         for metric, _, _ in (RECOVERY_CELLS if r["task"] == "recovery" else POSE_CELLS):
             value = r["metrics"].get(metric, {}).get("mean", np.nan)
             cells.setdefault((r["task"], row, column_of(r), metric, domain), []).append(value)
@@ -149,6 +166,83 @@ def transfer_markdown(frame: pd.DataFrame, title: str, reference: str) -> str:
                     ratio = "" if pd.isna(cell.ratio) else f" [{cell.ratio:.2f}]"
                     cells.append(fmt.format(cell.value) + spread + ratio)
                 texts.append(f"| {row} | " + " | ".join(cells) + " |")
+    return "\n".join(texts) + "\n"
+
+
+def transfer_paired_frame(items: list[tuple[Path, dict]], reference: str) -> pd.DataFrame:
+    """Paired differences (``row - against``) on the same test images, seeds pooled
+    (:func:`rsobench.bench.compare.paired_difference`):
+
+    - recovery, footprint MSE: each learned row of a column against the column's best row
+      that does not learn (lowest footprint MSE: does the learned method still beat the
+      classical ones there?), and a transfer row against the column's in-domain row (what
+      retraining would win back);
+    - pose, angular error: a transfer row in each column of its own dataset against the same
+      row where its model learnt (the same test frames under another condition: how far it
+      falls).
+
+    ``items`` are (record path, record) pairs; each record's per-sample results file lies
+    beside it.
+    """
+    records = [r for _, r in items]
+    sources = _sources(records)
+    samples: dict[tuple[str, str, str], list[pd.DataFrame]] = {}
+    for path, r in items:
+        row = _row(r, sources)
+        if row is not None:
+            samples.setdefault((r["task"], row, column_of(r)), []).append(
+                pd.read_parquet(Path(path).parent / r["results_file"]))
+    frame = transfer_frame(records, reference)
+    pairs = []
+    recovery = frame[(frame.task == "recovery") & (frame.metric == "mse_footprint")]
+    for column, part in recovery.groupby("column"):
+        classical = part[part.trained_in.isna()]
+        if classical.empty:
+            continue
+        best = classical.row[classical.value.idxmin()]
+        for row in part.row[part.trained_in.notna()]:
+            pairs.append(("recovery", "mse_footprint", row, column, best, column))
+            own = f"{row.rpartition(' (trained in ')[0]} ({IN_DOMAIN})"
+            if not row.endswith(f"({IN_DOMAIN})") and own in set(part.row):
+                pairs.append(("recovery", "mse_footprint", row, column, own, column))
+    pose = frame[(frame.task == "pose") & frame.trained_in.notna()]
+    for cell in pose.itertuples():
+        if cell.column != cell.trained_in and cell.column.split("/")[0] == cell.trained_in.split("/")[0]:
+            pairs.append(("pose", "angular_error", cell.row, cell.column, cell.row, cell.trained_in))
+    rows = []
+    for task, metric, row, column, against, against_column in pairs:
+        these, others = samples.get((task, row, column)), samples.get((task, against, against_column))
+        if not these or not others:
+            continue
+        ids = shared_images(these, others, column=metric)
+        if not len(ids):
+            continue
+        diff = paired_difference(error_matrix(these, ids, metric), error_matrix(others, ids, metric))
+        rows.append({"task": task, "metric": metric, "row": row, "column": column, "against": against,
+                     "against_column": against_column, "images": diff.images, "seeds": diff.seeds_variant,
+                     "against_seeds": diff.seeds_reference, "difference": diff.mean, "low": diff.low,
+                     "high": diff.high, "verdict": _VERDICTS[diff.verdict]})
+    return pd.DataFrame(rows, columns=["task", "metric", "row", "column", "against", "against_column", "images",
+                                       "seeds", "against_seeds", "difference", "low", "high", "verdict"])
+
+
+_VERDICTS = {"helps": "lower", "hurts": "higher", "no measurable difference": "no measurable difference"}
+
+
+def transfer_paired_markdown(frame: pd.DataFrame, title: str) -> str:
+    """Markdown of :func:`transfer_paired_frame`."""
+    texts = [f"### {title}", "", "`row - against` on the same test images, seeds pooled, with a 95% bootstrap "
+             "interval over images and seeds; *lower*/*higher*: the interval excludes 0."]
+    for task, name, fmt in (("recovery", "footprint MSE", "{:+.2e}"), ("pose", "angular error (rad)", "{:+.3f}")):
+        part = frame[frame.task == task]
+        if part.empty:
+            continue
+        texts += ["", f"#### {task.capitalize()}: {name}", "",
+                  "| Row | Column | Against | Images | Seeds | Difference [95%] | Verdict |", "|---|---|---|---|---|---|---|"]
+        for r in part.itertuples():
+            against = r.against if r.against_column == r.column else f"{r.against} in `{r.against_column}`"
+            texts.append(f"| {r.row} | `{r.column}` | {against} | {r.images} | {r.seeds} vs {r.against_seeds} | "
+                         f"{fmt.format(r.difference)} [{fmt.format(r.low)}, {fmt.format(r.high)}] | {r.verdict} |")
     return "\n".join(texts) + "\n"
 
 

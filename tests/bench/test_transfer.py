@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from rsobench.bench.transfer import reference_domain, transfer_frame, transfer_markdown
@@ -63,3 +64,48 @@ def test_transfer_rows_cells_ratios_and_ranks():
     assert body.value == 1.6 and body.ratio == pytest.approx(2.0)          # over its own training domain
     text = transfer_markdown(frame, "t", "set-1.0.0/nominal")
     assert "5.500e-03 (7.071e-04, 2) [1.38]" in text and "1.100 (0.100, 3) [2.20]" in text
+
+
+def test_paired_table_compares_the_same_images_with_seeds_pooled(tmp_path):
+    """Each learned recovery row against its column's best classical row and its in-domain
+    row, and a transfer pose row against its home column: the mean of per-image differences."""
+    from rsobench.bench.transfer import transfer_paired_frame, transfer_paired_markdown
+
+    rng = np.random.default_rng(0)
+    ids = np.arange(40)
+    items = []
+
+    def add(record, column, values):
+        name = f"r{len(items)}.parquet"
+        pd.DataFrame({"sample_id": ids, column: values}).to_parquet(tmp_path / name)
+        record["results_file"] = name
+        items.append((tmp_path / f"r{len(items)}.json", record))
+
+    home = ("set-1.0.0", "nominal")
+    base = rng.uniform(1e-3, 2e-3, ids.size)
+    add(_recovery("none", "set-1.0.0", "poor", 4e-3), "mse_footprint", base + 2e-3)
+    add(_recovery("gk", "set-1.0.0", "poor", 3e-3), "mse_footprint", base + 1e-3)        # the best classical row
+    add(_recovery("gk", "set-1.0.0", "nominal", 1e-3), "mse_footprint", base)
+    transferred, own = [], []
+    for seed in range(3):
+        transferred.append(base + 1.5e-3 + 1e-4 * seed)
+        own.append(base + 0.5e-3)
+        add(_recovery("unet", "set-1.0.0", "poor", transferred[-1].mean(), seed, trained_in=home, trained=True),
+            "mse_footprint", transferred[-1])
+        add(_recovery("unet", "set-1.0.0", "poor", own[-1].mean(), seed, trained=True), "mse_footprint", own[-1])
+        add(_recovery("unet", "set-1.0.0", "nominal", base.mean(), seed, trained=True), "mse_footprint", base)
+        add(_pose("set-1.0.0", "nominal", 0.5, seed), "angular_error", np.full(ids.size, 0.5))
+        add(_pose("set-1.0.0", "poor", 0.9, seed, trained_in=home), "angular_error", np.full(ids.size, 0.9))
+    frame = transfer_paired_frame(items, "set-1.0.0/nominal")
+    cells = frame.set_index(["row", "column", "against"]).sort_index()
+    transfer_row, own_row = "unet-cpu (trained in set-1.0.0/nominal)", "unet-cpu (in domain)"
+    vs_gk = cells.loc[(transfer_row, "set-1.0.0/poor", "gk")]
+    assert vs_gk.difference == pytest.approx(np.mean(transferred) - (base + 1e-3).mean())
+    assert vs_gk.images == 40 and vs_gk.seeds == 3 and vs_gk.against_seeds == 1 and vs_gk.verdict == "higher"
+    vs_own = cells.loc[(transfer_row, "set-1.0.0/poor", own_row)]
+    assert vs_own.difference == pytest.approx(np.mean(transferred) - np.mean(own)) and vs_own.verdict == "higher"
+    assert cells.loc[(own_row, "set-1.0.0/poor", "gk")].verdict == "lower"
+    pose = cells.loc[("resnet18-svd-cpu after none (trained in set-1.0.0/nominal)", "set-1.0.0/poor")]
+    assert pose.difference.item() == pytest.approx(0.4) and pose.against_column.item() == "set-1.0.0/nominal"
+    text = transfer_paired_markdown(frame, "t")
+    assert "in `set-1.0.0/nominal`" in text and "| higher |" in text

@@ -156,6 +156,12 @@ def test_learned_method_in_evaluate_and_the_leaderboard(trained, tiny_dataset, t
         record["metrics"]["mse_footprint"]["mean"], rel=1e-14)
     assert cells.loc[(row, "iss-tiny-1.0.0/poor-seeing"), "ratio"] == pytest.approx(
         other["metrics"]["mse_footprint"]["mean"] / none_there["metrics"]["mse_footprint"]["mean"])
+    # paired on the same images: the transfer row against poor-seeing's only classical row, none
+    paired = pd.read_csv(tmp_path / "board" / "iss-tiny-1.0.0-nominal-test-transfer-paired.csv")
+    against_none = paired.set_index(["row", "column"]).loc[(row, "iss-tiny-1.0.0/poor-seeing")]
+    assert against_none.against == "none" and against_none.images == other["samples"]
+    assert against_none.difference == pytest.approx(other["metrics"]["mse_footprint"]["mean"]
+                                                    - none_there["metrics"]["mse_footprint"]["mean"])
     monkeypatch.chdir(tmp_path)            # without --checkpoint: checkpoints/<dataset>/<condition>/unet-cpu/best.pt
     with pytest.raises(SpecError, match="rsobench train unet --dataset .* --condition nominal"):
         evaluate("unet", tiny_dataset, out=results, progress=False)

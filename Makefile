@@ -42,7 +42,7 @@ leaderboard: $(STAMP)
 # the high pass and the SL-16 rocket body, with in-domain references); several hours on 2 cores, resumable
 transfer: $(STAMP)
 	$(BIN)/python benchmarks/transfer_run.py --data data --results results-transfer --checkpoints checkpoints-transfer \
-		--board leaderboard --seeds $(SEEDS)
+		--board leaderboard/transfer --seeds $(SEEDS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

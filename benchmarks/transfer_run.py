@@ -2,7 +2,7 @@
 (object, pass, condition), with in-domain references.
 
 Usage: python benchmarks/transfer_run.py [--data data] [--results results-transfer]
-       [--checkpoints checkpoints-transfer] [--board leaderboard] [--seeds 0 1 2]
+       [--checkpoints checkpoints-transfer] [--board leaderboard/transfer] [--seeds 0 1 2]
        [--steps 1 2 3 4 5 6] [--in-domain COLUMN ...]
 
 Columns: the five conditions of ``iss-small`` 1.1.0, the high pass (``iss-small-high``) and
@@ -21,8 +21,9 @@ the five conditions of the rocket body (``sl16-small``); each dataset is generat
 5. ``unet`` and ``gk-unet`` retrained on every other column (or on the ``--in-domain``
    columns, named ``<dataset_id>/<condition>``; a run a seed), scored there: each column's
    in-domain reference;
-6. the leaderboard of every record under ``--results`` (its tables per dataset and
-   condition, and ``iss-small-1.1.0-nominal-test-transfer.{md,csv,png}``).
+6. the leaderboard of every record under ``--results``, in ``--board`` (its tables per
+   dataset and condition, ``iss-small-1.1.0-nominal-test-transfer.{md,csv,png}`` and
+   ``-transfer-paired.{md,csv}``).
 
 ``--steps`` runs some of the steps (the datasets are always generated or found first): for
 example ``--steps 1 2 3 4 6`` leaves out the retrained references, ``--steps 5 6`` adds
@@ -127,7 +128,7 @@ def main() -> None:
     parser.add_argument("--data", default="data", type=Path)
     parser.add_argument("--results", default="results-transfer", type=Path)
     parser.add_argument("--checkpoints", default="checkpoints-transfer", type=Path)
-    parser.add_argument("--board", default="leaderboard", type=Path)
+    parser.add_argument("--board", default="leaderboard/transfer", type=Path)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--steps", nargs="+", type=int, choices=range(1, 7), default=list(range(1, 7)),
                         help="the steps to run (default all; see the usage above)")

@@ -44,7 +44,6 @@ from rsobench.bench.evaluate import evaluate
 from rsobench.bench.leaderboard import build_leaderboard
 from rsobench.bench.reproduce import CLASSICAL, POSE_METHOD, UNETS
 from rsobench.dataset.generate import dataset_folder, generate
-from rsobench.dataset.layout import load_manifest
 from rsobench.dataset.spec import find_spec, load_spec
 from rsobench.learn.train import train
 
@@ -52,23 +51,13 @@ STATION, HIGH_PASS, ROCKET_BODY = "iss-small", "iss-small-high", "sl16-small"
 REFERENCE_CONDITION = "nominal"
 
 
-def columns(folder: Path) -> list[tuple[Path, str]]:
-    """A dataset's (folder, condition) columns."""
-    return [(folder, condition) for condition in load_manifest(folder)["conditions"]]
-
-
 def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[int], steps: set[int],
         in_domain: list[str] | None = None) -> None:
     t0 = time.perf_counter()
-    folders = {}
-    for name in (STATION, HIGH_PASS, ROCKET_BODY):
-        spec = load_spec(find_spec(name))
-        if not (dataset_folder(spec, data) / "manifest.json").is_file():
-            generate(spec, out=data, progress=False)
-        folders[name] = dataset_folder(spec, data)
-        _line("dataset", t0, str(folders[name]))
-    station = columns(folders[STATION]) + columns(folders[HIGH_PASS])
-    body = columns(folders[ROCKET_BODY])
+    specs = {name: load_spec(find_spec(name)) for name in (STATION, HIGH_PASS, ROCKET_BODY)}
+    folders = {name: dataset_folder(spec, data) for name, spec in specs.items()}
+    station = [(folders[name], c.name) for name in (STATION, HIGH_PASS) for c in specs[name].conditions]
+    body = [(folders[ROCKET_BODY], c.name) for c in specs[ROCKET_BODY].conditions]
     reference = folders[STATION]
     retrained = [(folder, condition) for folder, condition in station + body
                  if (folder, condition) != (reference, REFERENCE_CONDITION)]
@@ -79,6 +68,10 @@ def run(data: Path, results: Path, checkpoints: Path, board: Path, seeds: list[i
             raise SystemExit(f"error: --in-domain {' '.join(unknown)}: not a column to retrain in; "
                              f"allowed: {', '.join(known)}")
         retrained = [known[c] for c in in_domain]
+    for name, spec in specs.items():
+        if not (folders[name] / "manifest.json").is_file():
+            generate(spec, out=data, progress=False)
+        _line("dataset", t0, str(folders[name]))
     common = {"out": results, "progress": False}
 
     if 1 in steps:

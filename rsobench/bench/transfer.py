@@ -179,7 +179,9 @@ def transfer_paired_frame(items: list[tuple[Path, dict]], reference: str) -> pd.
       retraining would win back);
     - pose, angular error: a transfer row in each column of its own dataset against the same
       row where its model learnt (the same test frames under another condition: how far it
-      falls).
+      falls), and each learned row against the column's ``nearest-train`` on the same
+      recovery (a template fitted to that column's own train split: does learning still
+      beat it?).
 
     ``items`` are (record path, record) pairs; each record's per-sample results file lies
     beside it.
@@ -205,10 +207,15 @@ def transfer_paired_frame(items: list[tuple[Path, dict]], reference: str) -> pd.
             own = f"{row.rpartition(' (trained in ')[0]} ({IN_DOMAIN})"
             if not row.endswith(f"({IN_DOMAIN})") and own in set(part.row):
                 pairs.append(("recovery", "mse_footprint", row, column, own, column))
-    pose = frame[(frame.task == "pose") & frame.trained_in.notna()]
-    for cell in pose.itertuples():
+    pose = frame[(frame.task == "pose") & (frame.metric == "angular_error")]
+    templates = pose[pose.row.str.startswith("nearest-train ")]
+    for cell in pose[pose.trained_in.notna()].itertuples():
         if cell.column != cell.trained_in and cell.column.split("/")[0] == cell.trained_in.split("/")[0]:
             pairs.append(("pose", "angular_error", cell.row, cell.column, cell.row, cell.trained_in))
+        recovery = cell.row.partition(" after ")[2].rpartition(" (")[0]
+        for template in templates.row[(templates.column == cell.column)
+                                      & (templates.row == f"nearest-train after {recovery}")]:
+            pairs.append(("pose", "angular_error", cell.row, cell.column, template, cell.column))
     rows = []
     for task, metric, row, column, against, against_column in pairs:
         these, others = samples.get((task, row, column)), samples.get((task, against, against_column))
@@ -240,7 +247,8 @@ def transfer_paired_markdown(frame: pd.DataFrame, title: str) -> str:
         texts += ["", f"#### {task.capitalize()}: {name}", "",
                   "| Row | Column | Against | Images | Seeds | Difference [95%] | Verdict |", "|---|---|---|---|---|---|---|"]
         for r in part.itertuples():
-            against = r.against if r.against_column == r.column else f"{r.against} in `{r.against_column}`"
+            against = (r.against if r.against_column == r.column else
+                       f"{'itself' if r.against == r.row else r.against} in `{r.against_column}`")
             texts.append(f"| {r.row} | `{r.column}` | {against} | {r.images} | {r.seeds} vs {r.against_seeds} | "
                          f"{fmt.format(r.difference)} [{fmt.format(r.low)}, {fmt.format(r.high)}] | {r.verdict} |")
     return "\n".join(texts) + "\n"

@@ -96,6 +96,9 @@ def test_paired_table_compares_the_same_images_with_seeds_pooled(tmp_path):
         add(_recovery("unet", "set-1.0.0", "nominal", base.mean(), seed, trained=True), "mse_footprint", base)
         add(_pose("set-1.0.0", "nominal", 0.5, seed), "angular_error", np.full(ids.size, 0.5))
         add(_pose("set-1.0.0", "poor", 0.9, seed, trained_in=home), "angular_error", np.full(ids.size, 0.9))
+    template = _pose("set-1.0.0", "poor", 0.6, None)
+    template.update(method={"name": "nearest-train", "label": "nearest-train", "params": {}}, checkpoint=None)
+    add(template, "angular_error", np.full(ids.size, 0.6))
     frame = transfer_paired_frame(items, "set-1.0.0/nominal")
     cells = frame.set_index(["row", "column", "against"]).sort_index()
     transfer_row, own_row = "unet-cpu (trained in set-1.0.0/nominal)", "unet-cpu (in domain)"
@@ -105,7 +108,10 @@ def test_paired_table_compares_the_same_images_with_seeds_pooled(tmp_path):
     vs_own = cells.loc[(transfer_row, "set-1.0.0/poor", own_row)]
     assert vs_own.difference == pytest.approx(np.mean(transferred) - np.mean(own)) and vs_own.verdict == "higher"
     assert cells.loc[(own_row, "set-1.0.0/poor", "gk")].verdict == "lower"
-    pose = cells.loc[("resnet18-svd-cpu after none (trained in set-1.0.0/nominal)", "set-1.0.0/poor")]
-    assert pose.difference.item() == pytest.approx(0.4) and pose.against_column.item() == "set-1.0.0/nominal"
+    pose_row = "resnet18-svd-cpu after none (trained in set-1.0.0/nominal)"
+    fall = cells.loc[(pose_row, "set-1.0.0/poor", pose_row)]
+    assert fall.difference == pytest.approx(0.4) and fall.against_column == "set-1.0.0/nominal"
+    vs_template = cells.loc[(pose_row, "set-1.0.0/poor", "nearest-train after none")]
+    assert vs_template.difference == pytest.approx(0.3) and vs_template.against_seeds == 1
     text = transfer_paired_markdown(frame, "t")
-    assert "in `set-1.0.0/nominal`" in text and "| higher |" in text
+    assert "itself in `set-1.0.0/nominal`" in text and "| higher |" in text

@@ -609,7 +609,7 @@ def _transfer_outputs(items: list[tuple[Path, dict]], out: Path, split: str) -> 
     markdown = transfer_markdown(frame, title, reference)
     _write_md_csv(stem, frame, markdown)
     heat_map(frame, stem.with_name(stem.name + ".png"), title)
-    paired = transfer_paired_frame(items, reference)
+    paired = transfer_paired_frame(items, frame)
     paired_text = transfer_paired_markdown(paired, f"Transfer, paired: {split} split")
     _write_md_csv(stem.with_name(stem.name + "-paired"), paired, paired_text)
     return markdown + "\n" + paired_text

@@ -169,7 +169,7 @@ def transfer_markdown(frame: pd.DataFrame, title: str, reference: str) -> str:
     return "\n".join(texts) + "\n"
 
 
-def transfer_paired_frame(items: list[tuple[Path, dict]], reference: str) -> pd.DataFrame:
+def transfer_paired_frame(items: list[tuple[Path, dict]], frame: pd.DataFrame) -> pd.DataFrame:
     """Paired differences (``row - against``) on the same test images, seeds pooled
     (:func:`rsobench.bench.compare.paired_difference`):
 
@@ -183,18 +183,16 @@ def transfer_paired_frame(items: list[tuple[Path, dict]], reference: str) -> pd.
       recovery (a template fitted to that column's own train split: does learning still
       beat it?).
 
-    ``items`` are (record path, record) pairs; each record's per-sample results file lies
-    beside it.
+    ``items`` are (record path, record) pairs, each record's per-sample results file beside
+    it; ``frame`` is their :func:`transfer_frame`.
     """
-    records = [r for _, r in items]
-    sources = _sources(records)
+    sources = _sources([r for _, r in items])
     samples: dict[tuple[str, str, str], list[pd.DataFrame]] = {}
     for path, r in items:
         row = _row(r, sources)
         if row is not None:
             samples.setdefault((r["task"], row, column_of(r)), []).append(
                 pd.read_parquet(Path(path).parent / r["results_file"]))
-    frame = transfer_frame(records, reference)
     pairs = []
     recovery = frame[(frame.task == "recovery") & (frame.metric == "mse_footprint")]
     for column, part in recovery.groupby("column"):

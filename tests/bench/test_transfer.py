@@ -99,7 +99,7 @@ def test_paired_table_compares_the_same_images_with_seeds_pooled(tmp_path):
     template = _pose("set-1.0.0", "poor", 0.6, None)
     template.update(method={"name": "nearest-train", "label": "nearest-train", "params": {}}, checkpoint=None)
     add(template, "angular_error", np.full(ids.size, 0.6))
-    frame = transfer_paired_frame(items, "set-1.0.0/nominal")
+    frame = transfer_paired_frame(items, transfer_frame([r for _, r in items], "set-1.0.0/nominal"))
     cells = frame.set_index(["row", "column", "against"]).sort_index()
     transfer_row, own_row = "unet-cpu (trained in set-1.0.0/nominal)", "unet-cpu (in domain)"
     vs_gk = cells.loc[(transfer_row, "set-1.0.0/poor", "gk")]

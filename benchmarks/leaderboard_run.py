@@ -25,7 +25,7 @@ from pathlib import Path
 
 from rsobench.bench.evaluate import evaluate
 from rsobench.bench.leaderboard import build_leaderboard
-from rsobench.bench.reproduce import CLASSICAL, POSE_INPUTS, POSE_METHOD, UNETS     # the rows of both runs
+from rsobench.study.protocols import CLASSICAL, POSE_INPUTS, POSE_METHOD, UNETS     # the rows of both runs
 from rsobench.learn.train import train
 
 

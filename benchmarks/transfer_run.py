@@ -42,7 +42,7 @@ from leaderboard_run import _line, _pose_line, _recovery_line
 
 from rsobench.bench.evaluate import evaluate
 from rsobench.bench.leaderboard import build_leaderboard
-from rsobench.bench.reproduce import CLASSICAL, POSE_METHOD, UNETS
+from rsobench.study.protocols import CLASSICAL, POSE_METHOD, UNETS
 from rsobench.dataset.generate import dataset_folder, generate
 from rsobench.dataset.spec import find_spec, load_spec
 from rsobench.learn.train import train

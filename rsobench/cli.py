@@ -224,19 +224,49 @@ def add_frame_options(parser: argparse.ArgumentParser) -> None:
 
 def _leaderboard(args) -> int:
     from .bench.leaderboard import build_leaderboard
+    from .study.transfer import write_transfer_tables
 
     print(build_leaderboard(args.results, args.out))      # SpecError (exit 2) when there is no record
+    print(write_transfer_tables(args.results, args.out))
     print(f"tables and plots in {args.out}")
     return 0
 
 
 def _reproduce(args) -> int:
-    from .bench.reproduce import PROTOCOL_NAMES, reproduce
+    from .study.reproduce import PROTOCOL_NAMES, reproduce
 
     protocols = PROTOCOL_NAMES if args.protocol == "both" else (args.protocol,)
     reproduce(protocols, seeds=args.seeds, device=args.device, data=args.data, results=args.results,
               checkpoints=args.checkpoints, out=args.out, grid=args.grid, plan_only=args.plan,
               progress=not args.no_progress)
+    return 0
+
+
+def _study(args) -> int:
+    from .study.engine import Sitting, cache_folder, parse_until, plan, plan_text, run_study
+    from .study.studies import STUDIES, get_study
+
+    if args.action == "list":
+        for study in STUDIES.values():
+            print(f"{study.name:12s} board {study.board}/, seeds {' '.join(map(str, study.seeds))}: {study.description}")
+        return 0
+    if not args.name:
+        raise SpecError("study NAME", None, f"one of {', '.join(STUDIES)}")
+    study = get_study(args.name)
+    until = parse_until(args.until)
+    if args.device != "auto":
+        from .learn.train import resolve_device
+
+        resolve_device(args.device)
+    if args.seeds is not None and (not args.seeds or any(s < 0 for s in args.seeds)):
+        raise SpecError("--seeds", args.seeds, "one or more integers >= 0")
+    sitting = Sitting(study, Path(args.board or study.board), cache_folder(args.cache),
+                      tuple(args.seeds) if args.seeds is not None else study.seeds, args.device,
+                      progress=not args.no_progress)
+    if args.action == "plan":
+        print(plan_text(study, sitting, plan(study, sitting)))
+        return 0
+    run_study(study, sitting, until)
     return 0
 
 
@@ -449,6 +479,27 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--results", default="results", help="folder of records written by evaluate")
     lb.add_argument("--out", default="leaderboard", help="folder for tables, plots and copied records")
     lb.set_defaults(run=_leaderboard)
+
+    st = sub.add_parser("study", formatter_class=fmt, help="run a study (a declared list of stages) in sittings",
+                        description="A study is a named list of stages (dataset, train, restore, evaluate, table, "
+                                    "report). A stage is done when its outputs are in the study's board folder "
+                                    "(committed for the shipped studies); big intermediates live in the cache and "
+                                    "are regenerated when a pending stage needs them. 'list' the studies, 'plan' "
+                                    "one (done / pending, sizes, estimates), 'run' it (see docs/studies.md).")
+    st.add_argument("action", choices=["list", "plan", "run"], help="list the studies, show one's plan, or run it")
+    st.add_argument("name", nargs="?", default=None, help="the study (rsobench study list)")
+    st.add_argument("--until", default=None, metavar="DURATION",
+                    help="stop at a stage boundary before this much time has passed (2h30m, 90m, 45s): no stage "
+                         "starts whose estimate says it cannot finish; exits 0")
+    st.add_argument("--board", default=None, help="where the study's outputs go (default: its folder under "
+                                                  "leaderboard/, see 'list')")
+    st.add_argument("--cache", default=None, help="big intermediates (default: $RSOBENCH_CACHE, else "
+                                                  "~/.cache/rsobench)")
+    st.add_argument("--seeds", nargs="+", type=int, default=None, help="the seeds of learned rows (default: "
+                                                                       "the study's)")
+    st.add_argument("--device", default="auto", help="auto, cpu or cuda")
+    st.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    st.set_defaults(run=_study)
 
     rp = sub.add_parser("reproduce", formatter_class=fmt,
                         help="run the paper's study under its protocol and a valid one, and write the findings",

@@ -1,2 +1,3 @@
-"""Benchmark: metrics, evaluate (per-sample results and records), and the leaderboard.
+"""Benchmark: metrics, evaluate (per-sample results and records), scoring your own
+predictions, paired comparisons and the leaderboard tables.
 """

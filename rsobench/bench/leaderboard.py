@@ -39,9 +39,8 @@ condition and split, with ``<stem> = <dataset_id>-<condition>-<split>``:
 - ``<stem>-pose-seeds.{md,csv}``: one row per learned record (each seed of each row),
   with its budget (epochs, minutes of training);
 
-and, per split, where some records are transfer results (a learned method scored outside
-the dataset and condition it learnt in), ``<reference>-<split>-transfer.{md,csv,png}``
-and its paired comparisons ``-transfer-paired.{md,csv}`` (:mod:`rsobench.bench.transfer`).
+The transfer table of records that are transfer results is written beside these by
+:func:`rsobench.study.transfer.write_transfer_tables`.
 """
 
 from __future__ import annotations
@@ -98,6 +97,14 @@ def latest_records(results: Path, skip: Path | None = None) -> dict[tuple, tuple
         if key not in latest or record["created_utc"] > latest[key][1]["created_utc"]:
             latest[key] = (path, record)
     return latest
+
+
+def board_records(results: Path, out: Path) -> dict[tuple, tuple[Path, dict]]:
+    """The newest record of each run under ``results`` for a board in ``out``: the copies
+    under ``out`` are left out (an earlier run's), unless ``results`` is the board's own
+    ``records/`` folder."""
+    inside = out.resolve() in (results.resolve(), *results.resolve().parents)
+    return latest_records(results, None if inside else out.resolve())
 
 
 def recovery_frame(records: list[dict]) -> pd.DataFrame:
@@ -564,8 +571,7 @@ def build_leaderboard(results: str | Path = "results", out: str | Path = "leader
     Returns the Markdown of all tables. Raises SpecError when ``results`` holds no record.
     """
     results, out = Path(results), Path(out)
-    skip = out.resolve() if results.resolve() != out.resolve() else None   # our own copies of an earlier run
-    latest = latest_records(results, skip)
+    latest = board_records(results, out)
     if datasets is not None:
         keep = set(datasets)
         latest = {key: item for key, item in latest.items() if key[0] in keep}
@@ -587,32 +593,7 @@ def build_leaderboard(results: str | Path = "results", out: str | Path = "leader
             texts.append(_recovery_outputs(recovery, out, stem, dataset_id, condition, split))
         if pose:
             texts.append(_pose_outputs(pose, out, stem, dataset_id, condition, split))
-    for split in sorted({key[2] for key in groups}):
-        texts.append(_transfer_outputs([item for key, item in latest.items() if key[2] == split], out, split))
     return "\n".join(text for text in texts if text)
-
-
-def _transfer_outputs(items: list[tuple[Path, dict]], out: Path, split: str) -> str:
-    """``<reference>-<split>-transfer.{md,csv,png}`` and ``-transfer-paired.{md,csv}`` when
-    some records are transfer results."""
-    from .transfer import (heat_map, reference_domain, transfer_frame, transfer_markdown, transfer_paired_frame,
-                           transfer_paired_markdown)
-
-    records = [r for _, r in items]
-    reference = reference_domain(records)
-    if reference is None:
-        return ""
-    frame = transfer_frame(records, reference)
-    dataset_id, _, condition = reference.partition("/")
-    stem = out / f"{dataset_id}-{condition}-{split}-transfer"
-    title = f"Transfer: methods learnt on {reference}, scored on every (dataset, condition), {split} split"
-    markdown = transfer_markdown(frame, title, reference)
-    _write_md_csv(stem, frame, markdown)
-    heat_map(frame, stem.with_name(stem.name + ".png"), title)
-    paired = transfer_paired_frame(items, frame)
-    paired_text = transfer_paired_markdown(paired, f"Transfer, paired: {split} split")
-    _write_md_csv(stem.with_name(stem.name + "-paired"), paired, paired_text)
-    return markdown + "\n" + paired_text
 
 
 def _copy_record(path: Path, record: dict, results: Path, copies: Path) -> None:

@@ -23,6 +23,7 @@ from rsobench.learn.checkpoint import load_checkpoint, save_checkpoint
 from rsobench.learn.recovery import UNetRecovery, evaluate_loss
 from rsobench.learn.train import train
 from rsobench.methods.store import split_rows
+from rsobench.study.transfer import write_transfer_tables
 
 from conftest import REPO
 
@@ -141,6 +142,7 @@ def test_learned_method_in_evaluate_and_the_leaderboard(trained, tiny_dataset, t
                  progress=False)
     none_there = evaluate("none", tiny_dataset, condition="poor-seeing", out=results, progress=False).record
     build_leaderboard(results, tmp_path / "board")
+    write_transfer_tables(results, tmp_path / "board")
     table = pd.read_csv(tmp_path / "board" / "iss-tiny-1.0.0-nominal-test-recovery.csv")
     assert list(table.method) == ["none", "unet-cpu"]
     elsewhere = pd.read_csv(tmp_path / "board" / "iss-tiny-1.0.0-poor-seeing-test-recovery.csv")

@@ -9,8 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
-from rsobench.bench.findings import leakage
-from rsobench.bench.reproduce import protocol_spec, reproduce
+from rsobench.study.findings import leakage
+from rsobench.study.reproduce import protocol_spec, reproduce
 from rsobench.dataset.layout import ROTATION_COLUMNS, load_index
 from rsobench.dataset.spec import spec_from_dict
 from rsobench.errors import SpecError

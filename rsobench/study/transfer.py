@@ -32,12 +32,40 @@ import numpy as np
 import pandas as pd
 
 from ..figures import new_figure, save_figure
-from .compare import error_matrix, paired_difference, shared_images
-from .leaderboard import RECOVERY_ORDER, _order, is_oracle, row_label
+from ..bench.compare import error_matrix, paired_difference, shared_images
+from ..bench.leaderboard import RECOVERY_ORDER, _order, _write_md_csv, board_records, is_oracle, row_label
 
 IN_DOMAIN = "in domain"
 RECOVERY_CELLS = (("mse_footprint", "MSE fp", "{:.3e}"), ("ssim_footprint", "SSIM fp", "{:.4f}"))
 POSE_CELLS = (("angular_error", "Angular error (rad)", "{:.3f}"),)
+
+
+def write_transfer_tables(results: str | Path, out: str | Path) -> str:
+    """Per split whose records under ``results`` hold transfer results (a learned method
+    scored outside the dataset and condition it learnt in):
+    ``<out>/<reference>-<split>-transfer.{md,csv,png}`` and its paired comparisons
+    ``-transfer-paired.{md,csv}``. Returns their Markdown ("" where there are none)."""
+    results, out = Path(results), Path(out)
+    items = list(board_records(results, out).values())
+    texts = []
+    for split in sorted({record["split"] for _, record in items}):
+        chosen = [(path, record) for path, record in items if record["split"] == split]
+        records = [record for _, record in chosen]
+        reference = reference_domain(records)
+        if reference is None:
+            continue
+        frame = transfer_frame(records, reference)
+        dataset_id, _, condition = reference.partition("/")
+        stem = out / f"{dataset_id}-{condition}-{split}-transfer"
+        title = f"Transfer: methods learnt on {reference}, scored on every (dataset, condition), {split} split"
+        markdown = transfer_markdown(frame, title, reference)
+        _write_md_csv(stem, frame, markdown)
+        heat_map(frame, stem.with_name(stem.name + ".png"), title)
+        paired = transfer_paired_frame(chosen, frame)
+        paired_text = transfer_paired_markdown(paired, f"Transfer, paired: {split} split")
+        _write_md_csv(stem.with_name(stem.name + "-paired"), paired, paired_text)
+        texts.append(markdown + "\n" + paired_text)
+    return "\n".join(texts)
 
 
 def domain_name(dataset_id: str, condition: str) -> str:

@@ -20,8 +20,8 @@ import pandas as pd
 
 from ..methods.registry import baseline_params
 from ..files import atomic_write
-from .compare import error_matrix, paired_difference, shared_images
-from .leaderboard import NOT_VARIANT, latest_records
+from ..bench.compare import error_matrix, paired_difference, shared_images
+from ..bench.leaderboard import NOT_VARIANT, latest_records
 
 CURVE_METHODS = ("resnet18-svd", "resnet50-svd", "nearest-train")
 

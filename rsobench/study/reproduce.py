@@ -18,7 +18,7 @@ recipe trained and scored per seed and ``nearest-train``; the representation abl
 (``rotation = euler``, for the paper's suspicion about Euler angles) and the learning
 curve (nested train subsets, :func:`rsobench.dataset.layout.nested_subset`, on ``none``
 and the best recovery variant) on the grouped protocol; ``random``; then the leaderboard
-tables, the learning curve and the findings report (:mod:`rsobench.bench.findings`).
+tables, the learning curve and the findings report (:mod:`rsobench.study.findings`).
 
 Learned pose models train for a budget of samples, not epochs: the recipe's 40,000 (50
 epochs of iss-small's 800 training images, about 10 minutes on 2 cores), so that each
@@ -46,13 +46,8 @@ from typing import Callable
 
 from ..errors import SpecError
 from ..files import write_json
+from .protocols import CLASSICAL, PAPER_POSE_METHOD, POSE_INPUTS, POSE_METHOD, PROTOCOL_NAMES, PROTOCOLS, UNETS
 
-PROTOCOL_NAMES = ("paper", "rsobench")
-CLASSICAL = ("none", "arnoldi-tikhonov", "hgmres", "gk-tikhonov")
-UNETS = ("unet", "gk-unet")
-POSE_INPUTS = ("none", "gk-tikhonov", "gk-unet", "unet", "clean")
-POSE_METHOD = "resnet18-svd"
-PAPER_POSE_METHOD = "resnet50-svd"
 POSE_SAMPLES = 40_000          # the cpu recipe on iss-small: 50 epochs of 800 images
 UNET_SAMPLES = 2_400           # the cpu U-Net on iss-small: 3 epochs of 800 images
 CURVE_SIZES = (800, 2_000, 5_000)      # and the whole train split
@@ -68,27 +63,6 @@ RATES = {"render": 0.30, "degrade": 0.03, "restore:none": 0.0005, "restore:clean
          "restore:arnoldi-tikhonov": 0.037, "restore:hgmres": 0.037, "restore:gk-tikhonov": 0.015,
          "restore:unet": 0.045, "restore:gk-unet": 0.052, "train:unet": 0.075, "train:gk-unet": 0.075,
          "train:resnet18-svd": 0.015, "train:resnet50-svd": 0.06, "evaluate": 0.005, "report": 1.0}
-
-
-@dataclass(frozen=True)
-class Protocol:
-    """How one protocol makes and scores its rows."""
-
-    name: str
-    spec: str                  # the shipped spec of its dataset
-    noise: str                 # the noise figure every recovery gets
-    gk_params: dict            # Golub-Kahan-Tikhonov's parameters (its row, gk-unet's input, the pose variant)
-    description: str
-
-
-PROTOCOLS = {
-    "paper": Protocol("paper", "iss-paper-random", "oracle", {"iterations": 3},
-                      "the paper's: random split (most test rotations are in train), GK-Tikhonov at 3 iterations, "
-                      "the true noise figure"),
-    "rsobench": Protocol("rsobench", "iss-paper", "estimated", {},
-                         "grouped split (no rotation in two splits), the paper's iteration counts, the observer's "
-                         "noise estimate"),
-}
 
 
 @dataclass
@@ -367,7 +341,7 @@ class Plan:
         error of the pose recipe, seeds pooled; None until all of them are scored."""
         import numpy as np
 
-        from .records import load_record
+        from ..bench.records import load_record
 
         means = {}
         for variant in POSE_INPUTS:
@@ -403,7 +377,7 @@ class Plan:
 
     def _evaluate(self, protocol: str, method: str, recovery: str | None, recovery_params: dict | None,
                   params: dict) -> dict:
-        from .evaluate import evaluate
+        from ..bench.evaluate import evaluate
 
         if recovery_params is None:
             raise SpecError("reproduce", f"{method} on {recovery}", "the stage that trains that recovery first")
@@ -552,7 +526,7 @@ def write_report(plan: Plan) -> Path:
     """The leaderboard tables of every protocol's records, the learning curve and
     ``REPORT.md`` (the findings) in ``plan.out``."""
     from .findings import write_findings
-    from .leaderboard import build_leaderboard
+    from ..bench.leaderboard import build_leaderboard
 
     from .curve import write_learning_curve
 

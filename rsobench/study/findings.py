@@ -8,8 +8,27 @@ are one training each, so their intervals cover the test images alone). A claim 
 under a protocol when its rule does; the verdict is ``survives`` when it holds under the
 valid protocol (``rsobench``), ``does not survive`` when it does not (saying when it
 holds under the paper's own protocol only), and ``not testable here`` (with the reason)
-without the records. Then Tables 1-3 beside the paper's, the figures, the stage times
-and what was not run.
+without the records.
+
+A claim that a recovery lowers the pose error (claims 3, 4 and 5:
+:data:`RECOVERY_HELPS_POSE`) is testable under a protocol only where the clean renders
+help the same pose model: ``clean - none`` of ``resnet18-svd-cpu`` (paired on the same
+test images, seeds pooled) measurably below 0. A model that does no better on the clean
+renders than on the degraded ones cannot show that a recovery, which at best gives it
+the clean renders, helps it: a null difference there says the study has no power, not
+that the claim is false. Under such a protocol the claim is not judged: it is ``not
+testable`` there, and its figures carry the ``clean - none`` difference beside its own
+(a protocol without a clean row is not testable either). The two protocols then combine
+as for records that are missing: testable under ``rsobench`` -> judged as above (the
+verdict adds that the paper's protocol could not test it, where so); not testable under
+``rsobench`` -> ``not testable here: the clean renders do not measurably help this model
+(clean - none ... under rsobench's protocol ...)``, adding what the paper's protocol shows
+(holds, does not hold, or not testable either, with its figure).
+
+Then the pose models' state (:func:`model_state`: the recipe's mean error on ``none``
+and on the clean renders, chance, ``nearest-train`` on the same inputs and the paired
+learned - ``nearest-train`` difference, per protocol), Tables 1-3 beside the paper's,
+the figures, the stage times and what was not run.
 """
 
 from __future__ import annotations
@@ -21,9 +40,11 @@ import numpy as np
 import pandas as pd
 
 from ..files import atomic_write
-from .compare import error_matrix, paired_difference, shared_images, unpaired_difference
-from .leaderboard import is_oracle, latest_records, pose_groups
-from .metrics import PAPER_PEAK
+from ..bench.compare import (PairedDifference, error_matrix, paired_difference, shared_images,
+                             unpaired_difference)
+from ..bench.leaderboard import is_oracle, latest_records, pose_groups
+from ..bench.metrics import PAPER_PEAK
+from .protocols import PROTOCOLS
 
 RECIPE = "resnet18-svd-cpu"
 VARIANTS = ("gk-tikhonov", "gk-unet", "unet")       # the paper's recovery variants of pose
@@ -36,6 +57,10 @@ PAPER = {"unet_mse": 8.36e-4, "gk_unet_mse": 8.72e-4, "unet_psnr": 79.90, "gk_un
 PI_FRACTION = 0.9            # claim 6: an error within 10% of pi "reaches pi"
 LARGE_ERROR_RAD = np.radians(150.0)
 PSNR_TOLERANCE_DB = 1.0      # claim 8: a PSNR convention "gives" the paper's figure within this
+CHANCE_RAD = np.pi / 2 + 2 / np.pi   # mean geodesic error of a uniformly random rotation (2.21 rad)
+RECOVERY_HELPS_POSE = (3, 4, 5)      # claims that a recovery lowers the pose error: they need power
+NO_POWER = "the clean renders do not measurably help this model"
+UNDER = {"rsobench": "rsobench's protocol", "paper": "the paper's protocol"}
 NAMES = {"none": "no recovery", "gk-tikhonov": "Golub-Kahan Tikhonov", "gk-unet": "GK-Tikhonov + U-Net",
          "unet": "U-Net", "clean": "clean (oracle)"}
 
@@ -86,17 +111,46 @@ class Claim:
     paper: str
     figures: dict = field(default_factory=dict)      # protocol -> text
     holds: dict = field(default_factory=dict)        # protocol -> bool (absent: not testable there)
-    why_not: str = ""                                # why it is not testable
+    why_not: str = ""                                # why it is not testable (no records)
+    untestable: dict = field(default_factory=dict)   # protocol -> (reason, figure): records there, but no power
+
+    def _blocked(self, protocols: list[str], under: bool = True) -> str:
+        """Why the claim is not testable under ``protocols`` (with the figures that say so),
+        one reason at a time: ``reason (figure under rsobench's protocol, ...)``."""
+        reasons: dict[str, list[str]] = {}
+        for p in protocols:
+            reasons.setdefault(self.untestable[p][0], []).append(p)
+        texts = []
+        for reason, where in reasons.items():
+            figures = [self.untestable[p][1] for p in where]
+            if not any(figures):
+                texts.append(reason + (" under " + " and ".join(UNDER.get(p, p) for p in where) if under else ""))
+            else:
+                parts = [f"{f} under {UNDER.get(p, p)}" if under else f for p, f in zip(where, figures) if f]
+                texts.append(f"{reason} ({', '.join(parts)})")
+        return "; ".join(texts)
 
     def verdict(self) -> str:
+        blocked = [p for p in ("rsobench", "paper") if p in self.untestable and p not in self.holds]
         if "rsobench" in self.holds:
             if self.holds["rsobench"]:
-                return "survives" if self.holds.get("paper", True) else "survives (not under the paper's protocol)"
-            return "does not survive" + (" (holds under the paper's protocol only)" if self.holds.get("paper")
-                                         else "")
+                text = "survives" if self.holds.get("paper", True) else "survives (not under the paper's protocol)"
+            else:
+                text = "does not survive" + (" (holds under the paper's protocol only)" if self.holds.get("paper")
+                                             else "")
+            if "paper" in blocked:
+                text += f"; not testable under the paper's protocol: {self._blocked(['paper'], under=False)}"
+            return text
+        if "rsobench" in blocked:
+            text = f"not testable here: {self._blocked(blocked)}"
+            if "paper" in self.holds:
+                text += "; under the paper's protocol it " + ("holds" if self.holds["paper"] else "does not hold")
+            return text
         if "paper" in self.holds:
             return ("holds under the paper's protocol" if self.holds["paper"] else "does not hold even under the "
                     "paper's protocol") + "; not testable under rsobench's here (not run)"
+        if blocked:
+            return f"not testable here: {self._blocked(blocked)}; not run under rsobench's protocol"
         return f"not testable here: {self.why_not}"
 
 
@@ -134,6 +188,28 @@ def _pose_text(rows: list) -> str:
 
 def _pooled_errors(rows: list) -> np.ndarray:
     return np.concatenate([s.angular_error.dropna().to_numpy(np.float64) for _, s in rows])
+
+
+def clean_gain(data: ProtocolData, row: str = RECIPE) -> PairedDifference | None:
+    """``clean - none`` of a pose row (paired, seeds pooled): what the clean renders, the
+    best any recovery can give, gain the model; None without both rows."""
+    return _pose_diff(data, "clean", "none", row)
+
+
+def _judge_recovery_helps_pose(c: Claim, name: str, data: ProtocolData, holds: bool) -> None:
+    """Judge a claim that a recovery lowers the pose error under protocol ``name`` only
+    where the clean renders measurably help the recipe; else mark it not testable there,
+    with ``clean - none`` beside the claim's own figures."""
+    gain = clean_gain(data)
+    if gain is None:
+        c.untestable[name] = (f"no {RECIPE} row on the clean renders to show that they help this model", "")
+        return
+    figure = f"clean - none {_interval(gain)} rad"
+    c.figures[name] += f"; {figure} ({gain.verdict})"
+    if gain.verdict == "helps":
+        c.holds[name] = holds
+    else:
+        c.untestable[name] = (NO_POWER, figure)
 
 
 # --- the claims ----------------------------------------------------------------------
@@ -175,7 +251,7 @@ def claim_gk_lowers_pose_error(protocols: dict) -> Claim:
         none = _mean_seeds(data.pose_row("none"))[0]
         c.figures[name] = (f"{_pose_text(data.pose_row('none'))} -> {_pose_text(data.pose_row('gk-tikhonov'))} "
                            f"({100 * diff.mean / none:+.1f}%); paired {_interval(diff)} rad, {diff.verdict}")
-        c.holds[name] = diff.verdict == "helps"
+        _judge_recovery_helps_pose(c, name, data, diff.verdict == "helps")
     c.why_not = f"no {RECIPE} rows on none and gk-tikhonov"
     return c
 
@@ -190,7 +266,7 @@ def claim_unet_best_pose(protocols: dict) -> Claim:
         diff = _pose_diff(data, "unet", runner_up)
         c.figures[name] = (f"unet {_pose_text(data.pose_row('unet'))}; best other {runner_up} "
                            f"{scored[runner_up]:.3f}; unet - {runner_up} {_interval(diff)} rad, {diff.verdict}")
-        c.holds[name] = diff.verdict == "helps"
+        _judge_recovery_helps_pose(c, name, data, diff.verdict == "helps")
     c.why_not = f"no {RECIPE} row on unet and another variant"
     return c
 
@@ -204,7 +280,7 @@ def claim_every_recovery_helps(protocols: dict) -> Claim:
         if len(diffs) < len(VARIANTS):
             continue
         c.figures[name] = "; ".join(f"{v} - none {_interval(d)} ({d.verdict})" for v, d in diffs.items())
-        c.holds[name] = all(d.verdict == "helps" for d in diffs.values())
+        _judge_recovery_helps_pose(c, name, data, all(d.verdict == "helps" for d in diffs.values()))
     c.why_not = f"{RECIPE} rows on none and every variant"
     return c
 
@@ -344,6 +420,64 @@ def findings(protocols: dict) -> list[Claim]:
     return [claim(protocols) for claim in CLAIMS]
 
 
+def model_state(data: ProtocolData) -> dict[str, dict]:
+    """The pose models' state under one protocol, per input (``none``, ``clean``) that the
+    recipe ran on: ``learned``, its mean error over seeds (mean, seed std, seeds);
+    ``nearest``, ``nearest-train``'s mean error on the same input (None without that row);
+    ``versus``, the paired ``recipe - nearest-train`` difference on the same test images,
+    seeds pooled (None without it)."""
+    state = {}
+    for variant in ("none", "clean"):
+        rows = data.pose_row(variant)
+        if not rows:
+            continue
+        nearest = data.pose_row(variant, "nearest-train")
+        state[variant] = {"learned": _mean_seeds(rows),
+                          "nearest": float(_pooled_errors(nearest).mean()) if nearest else None,
+                          "versus": _pose_diff(data, variant, variant, ref_row="nearest-train")}
+    return state
+
+
+def _numbers(numbers) -> str:
+    numbers = [str(n) for n in numbers]
+    return ", ".join(numbers[:-1]) + " and " + numbers[-1] if len(numbers) > 1 else "".join(numbers)
+
+
+def model_state_markdown(protocols: dict) -> list[str]:
+    """Whether the pose models are trained well enough for the pose claims to mean
+    anything: the recipe on ``none`` and clean against ``nearest-train`` and chance, and
+    the ``clean - none`` difference that gates claims :data:`RECOVERY_HELPS_POSE`."""
+    body = []
+    for p, data in protocols.items():
+        for variant, state in model_state(data).items():
+            versus = state["versus"]
+            if versus is not None:
+                word = {"helps": "learned better", "hurts": "learned worse"}.get(versus.verdict, versus.verdict)
+                versus = f"{_interval(versus)} rad ({word})"
+            body.append([p, NAMES[variant], _pose_text(data.pose_row(variant)),
+                         "-" if state["nearest"] is None else f"{state['nearest']:.3f} rad", versus or "-"])
+    claims = _numbers(RECOVERY_HELPS_POSE)
+    lines = _table(["Protocol", "Input", f"{RECIPE} (mean ± seed std)", "nearest-train",
+                    f"{RECIPE} - nearest-train (paired)"], body)
+    measured = [f"{p} {_pooled_errors(d.pose_row('none', 'random')).mean():.3f}" for p, d in protocols.items()
+                if d.pose_row("none", "random")]
+    lines += ["", f"Chance, the mean error of a uniformly random rotation, is pi/2 + 2/pi = {CHANCE_RAD:.2f} rad"
+              + (f" (the `random` control on none: {', '.join(measured)} rad)" if measured else "") + ". "
+              f"The clean renders, the best any recovery can give the model, gate claims {claims}:", ""]
+    for p, data in protocols.items():
+        gain = clean_gain(data)
+        if gain is None:
+            lines.append(f"- **{p}**: no {RECIPE} row on clean and none: claims {claims} are not testable "
+                         "under this protocol.")
+        elif gain.verdict == "helps":
+            lines.append(f"- **{p}**: clean - none {_interval(gain)} rad (helps): the clean renders help this "
+                         f"model, so claims {claims} are judged under this protocol.")
+        else:
+            lines.append(f"- **{p}**: clean - none {_interval(gain)} rad ({gain.verdict}): {NO_POWER}, so claims "
+                         f"{claims} are not testable under this protocol.")
+    return lines
+
+
 # --- the report --------------------------------------------------------------------
 def _table(head: list[str], body: list[list[str]]) -> list[str]:
     return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *("| " + " | ".join(r) + " |" for r in body)]
@@ -425,8 +559,6 @@ def training_budgets(ledger: dict) -> list[str]:
 def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger: dict | None = None,
                    not_run: list[str] | None = None, folders: dict | None = None) -> Path:
     """Write ``<out>/REPORT.md`` from the records of ``datasets`` (protocol -> dataset id)."""
-    from .reproduce import PROTOCOLS
-
     results, out = Path(results), Path(out)
     protocols = {p: load_protocol(results, p, d, (folders or {}).get(p)) for p, d in datasets.items()}
     claims = findings(protocols)
@@ -436,8 +568,15 @@ def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger:
     lines += ["", "## Claims", "", *findings_markdown(claims, protocols), "",
               f"Pose rows are `{RECIPE}` (the CPU recipe), seeds pooled; intervals are 95% bootstrap intervals of "
               "paired differences on the same test images (unpaired between protocols, whose test images differ). "
-              "A verdict follows its rule in `rsobench/bench/findings.py`.", "", "## Tables 1-3 beside the paper's",
-              "", *paper_tables(protocols), ""]
+              "A verdict follows its rule in `rsobench/study/findings.py`.", "",
+              f"Claims {_numbers(RECOVERY_HELPS_POSE)} say that a recovery lowers the pose error. Under a protocol "
+              f"where the clean renders do not measurably help the same model (clean - none of `{RECIPE}`, paired, "
+              "seeds pooled, not below 0) no recovery can show that it helps, so such a claim is not judged there: "
+              "it is *not testable* under that protocol, and its figures give clean - none beside its own. "
+              "Testable under rsobench's protocol, it is judged as the others (saying when the paper's protocol "
+              "could not test it); not testable there, its verdict says so and adds what the paper's protocol "
+              "shows.", "", "## The pose models' state", "", *model_state_markdown(protocols), "",
+              "## Tables 1-3 beside the paper's", "", *paper_tables(protocols), ""]
     figures = []
     for p, dataset_id in datasets.items():
         for suffix, what in (("recovery-boxplots", "recovery box plots"), ("pose-violins", "pose violins"),

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from rsobench.bench.transfer import reference_domain, transfer_frame, transfer_markdown
+from rsobench.study.transfer import reference_domain, transfer_frame, transfer_markdown
 
 
 def _recovery(method, dataset, condition, mse, seed=None, trained_in=None, trained=False):
@@ -69,7 +69,7 @@ def test_transfer_rows_cells_ratios_and_ranks():
 def test_paired_table_compares_the_same_images_with_seeds_pooled(tmp_path):
     """Each learned recovery row against its column's best classical row and its in-domain
     row, and a transfer pose row against its home column: the mean of per-image differences."""
-    from rsobench.bench.transfer import transfer_paired_frame, transfer_paired_markdown
+    from rsobench.study.transfer import transfer_paired_frame, transfer_paired_markdown
 
     rng = np.random.default_rng(0)
     ids = np.arange(40)

@@ -1,0 +1,443 @@
+"""The stage engine: long studies run in sittings, resumed from their committed records.
+
+A study (:class:`Study`) is a named list of stages (:class:`Stage`): make a dataset, train
+a model, restore a split, score a method, build the tables, write a report. Each stage
+names the files it leaves in the study's **board** folder (records with their per-image
+results, the small checkpoints later stages need, tables): a stage is *done* when all of
+them are there and pass their checks, never because a file in a cache exists. A table or
+report stage is also pending when the files it is built from changed since it ran. The
+shipped studies' boards are committed, so a new machine, or a work tree laid anew, knows
+what is done from git alone.
+
+Big intermediates (renders, restored-image stores, training checkpoints) live in a cache
+outside the work tree (``--cache``, ``$RSOBENCH_CACHE``, default ``~/.cache/rsobench``). A
+pending stage whose inputs are missing there regenerates them deterministically (the same
+spec gives the same bytes) and says so; a done stage never reruns because they are gone.
+A stage that only makes inputs for later stages (a U-Net whose restorations the pose
+models train on) counts as done when every stage that needs it is done.
+
+:func:`run_study` runs the pending stages in order; ``until`` stops at a stage boundary
+before a deadline (it starts no stage whose estimate says it cannot finish in time),
+prints what is done and what is left, and returns. Estimates come from the measured rates
+of finished stages of the same kind (``<board>/study.json``, written atomically after every
+stage), else from 2-core figures. Ctrl-C keeps every finished stage; a training stopped
+half way resumes from its ``last.pt`` in the cache.
+
+A committed output that is corrupt (not JSON, not a record) or foreign (another dataset
+spec, method or preset than the stage declares) is an error that names the file: nothing
+is overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Callable
+
+from ..errors import DatasetError, SpecError
+from ..files import canonical_sha256, copy_file, sha256_file, write_json
+
+KINDS = ("dataset", "train", "restore", "evaluate", "table", "report")
+LEDGER_FILE = "study.json"
+CACHE_ENV = "RSOBENCH_CACHE"
+DEFAULT_CACHE = Path("~/.cache/rsobench")
+DATASET_CARDS = "datasets"
+# Seconds per unit on 2 CPU cores of the development machine, for estimates until the
+# board holds measured rates: frames of `generate` at 64 spp (bench_generate: 4.04
+# frames/s) and their degradation; images of each recovery method on iss-small's test
+# split (leaderboard/*-recovery.md); training samples (~55 s per 800 U-Net images and ~12 s
+# per 800 pose images an epoch, validation included); images scored.
+RATES = {"render": 0.30, "degrade": 0.03, "restore:none": 0.0005, "restore:clean": 0.0005,
+         "restore:arnoldi-tikhonov": 0.037, "restore:hgmres": 0.037, "restore:gk-tikhonov": 0.015,
+         "restore:unet": 0.045, "restore:gk-unet": 0.052, "train:unet": 0.075, "train:gk-unet": 0.075,
+         "train:resnet18-svd": 0.015, "train:resnet50-svd": 0.06, "evaluate": 0.005, "table": 10.0,
+         "report": 10.0}
+_UNTIL = re.compile(r"^(?:(\d+(?:\.\d+)?)h)?(?:(\d+(?:\.\d+)?)m(?:in)?)?(?:(\d+(?:\.\d+)?)s)?$")
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One unit of a study.
+
+    Parameters
+    ----------
+    key : str
+        Unique within the study (``train/unet/seed0``); the ledger's key.
+    kind : {"dataset", "train", "restore", "evaluate", "table", "report"}
+    what : str
+        One line for the plan.
+    outputs : tuple of str
+        Files, relative to the board, that ``run`` leaves there: the stage is done when all
+        are present and valid.
+    run : callable
+        ``run(sitting)``: does the work and writes ``outputs`` into ``sitting.board``.
+    units, unit, rate : int, str, str
+        Its size (``units`` of ``unit``), and the rate its estimate uses (seconds per unit,
+        measured on finished stages of that rate, else :data:`RATES`).
+    expect : dict, optional
+        What a record or checkpoint among ``outputs`` must be of: ``spec_sha256`` (its
+        dataset's spec), ``method``, ``preset``. A committed file of anything else is an
+        error, never overwritten.
+    inputs : tuple of str
+        Board files the stage is built from (tables, reports): it is pending again when
+        their contents changed since it ran.
+    needed_by : tuple of str
+        For a stage that makes inputs of later stages only: their keys. It counts as done
+        when all of them are done.
+    """
+
+    key: str
+    kind: str
+    what: str
+    outputs: tuple[str, ...]
+    run: Callable[["Sitting"], None]
+    units: int = 1
+    unit: str = "stage"
+    rate: str = ""
+    expect: dict | None = None
+    inputs: tuple[str, ...] = ()
+    needed_by: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.kind not in KINDS:
+            raise SpecError(f"stage {self.key}: kind", self.kind, f"one of {', '.join(KINDS)}")
+        if not self.outputs:
+            raise SpecError(f"stage {self.key}: outputs", self.outputs, "at least one file in the board")
+        if not self.rate:
+            object.__setattr__(self, "rate", self.kind)
+
+
+@dataclass(frozen=True)
+class Study:
+    """A named study: its stages, declared by ``stages(sitting)`` (they may depend on the
+    seeds and the device), its default board and seeds, and a description."""
+
+    name: str
+    description: str
+    board: str
+    seeds: tuple[int, ...]
+    stages: Callable[["Sitting"], list[Stage]]
+
+
+@dataclass
+class Sitting:
+    """Where one sitting of a study works: the board (committed outputs), the cache (big
+    intermediates), the seeds and the device; helpers that stages call."""
+
+    study: Study
+    board: Path
+    cache: Path
+    seeds: tuple[int, ...]
+    device: str = "auto"
+    progress: bool = True
+    echo: Callable[[str], None] = print
+
+    @property
+    def data(self) -> Path:
+        """Datasets (and the generator's star-frame and ePSF cache), shared by studies."""
+        return self.cache / "data"
+
+    @property
+    def results(self) -> Path:
+        """The study's working records and its restored-image store."""
+        return self.cache / self.study.name / "results"
+
+    @property
+    def checkpoints(self) -> Path:
+        """The study's training runs (``last.pt``, ``best.pt``, ``log.csv``)."""
+        return self.cache / self.study.name / "checkpoints"
+
+    def dataset(self, spec) -> Path:
+        """The folder of ``spec``'s dataset in the cache, generated first where it is not
+        there (it says so). A regenerated dataset is checked against the board's card of it
+        (``datasets/<dataset_id>.json``, written by the dataset stage)."""
+        from ..dataset.generate import dataset_folder, generate
+
+        folder = dataset_folder(spec, self.data)
+        if (folder / "manifest.json").is_file():
+            return folder
+        self.echo(f"    {spec.dataset_id} is not in the cache ({self.data}): generating it (the same spec gives "
+                  "the same bytes)")
+        generate(spec, out=self.data, progress=self.progress)
+        card = self.board / DATASET_CARDS / f"{spec.dataset_id}.json"
+        if card.is_file():
+            expected, made = json.loads(card.read_text()), dataset_card(folder)
+            if made["files_sha256"] != expected["files_sha256"]:
+                differ = sorted(k for k, v in made["files"].items() if expected["files"].get(k) != v)
+                self.echo(f"    warning: the regenerated {spec.dataset_id} differs from the board's card in "
+                          f"{len(differ)} of {len(made['files'])} files (first: {differ[:3]}); another CPU may "
+                          "render differently")
+        return folder
+
+    def publish_record(self, result) -> None:
+        """Copy an evaluation's record, its per-image results and examples from the cache's
+        results folder to the same place under ``<board>/records/``."""
+        relative = Path(result.record_path).relative_to(self.results)
+        target = self.board / "records" / relative
+        examples = Path(result.record_path).with_name(f"{result.record['method']['label']}.examples.npz")
+        for source, name in ((result.samples_path, Path(result.samples_path).name),
+                             (examples, examples.name), (result.record_path, target.name)):
+            if Path(source).is_file():
+                copy_file(source, target.with_name(name))
+
+    def publish_file(self, source: Path, relative: str) -> Path:
+        """Copy a file of the cache into the board (atomically); its board path."""
+        target = self.board / relative
+        copy_file(source, target)
+        return target
+
+
+def dataset_card(folder: Path) -> dict:
+    """What the board keeps of a dataset: its id, spec hash, split counts and the sha256 of
+    every file (from its manifest)."""
+    manifest = json.loads((folder / "manifest.json").read_text())
+    files = {k: (v["sha256"] if isinstance(v, dict) else v) for k, v in manifest["files"].items()}
+    return {"dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"],
+            "counts": manifest["counts"], "files_sha256": canonical_sha256(files), "files": files}
+
+
+def cache_folder(cache: str | Path | None = None) -> Path:
+    """``cache``, else ``$RSOBENCH_CACHE``, else ``~/.cache/rsobench`` (expanded)."""
+    return Path(cache or os.environ.get(CACHE_ENV) or DEFAULT_CACHE).expanduser()
+
+
+def parse_until(text: str | None) -> float | None:
+    """Seconds of a duration such as ``2h30m``, ``90m``, ``45s`` or ``1.5h`` (None for None)."""
+    if text is None:
+        return None
+    match = _UNTIL.match(str(text).strip())
+    if not text or not match or not any(match.groups()):
+        raise SpecError("--until", text, "a duration such as 2h30m, 90m, 1.5h or 45s")
+    hours, minutes, seconds = (float(g) if g else 0.0 for g in match.groups())
+    return hours * 3600 + minutes * 60 + seconds
+
+
+class Ledger:
+    """``<board>/study.json``: each finished stage's kind, size, measured seconds and, for
+    tables and reports, the fingerprint of the files they were built from."""
+
+    def __init__(self, board: Path, study: str):
+        self.path = board / LEDGER_FILE
+        self.study = study
+        self.entries: dict = {}
+        if self.path.is_file():
+            try:
+                data = json.loads(self.path.read_text())
+                self.entries = data["stages"]
+            except (ValueError, KeyError, TypeError):
+                raise SpecError(str(self.path), "unreadable", "the study ledger rsobench writes (JSON with "
+                                                              "'stages'); restore it from git") from None
+            if data.get("study") != study:
+                raise SpecError(str(self.path), data.get("study"), f"the ledger of study {study!r}: this board is "
+                                                                   "another study's; choose another --board")
+
+    def finish(self, stage: Stage, seconds: float, inputs_sha256: str | None) -> None:
+        self.entries[stage.key] = {"kind": stage.kind, "rate": stage.rate, "units": stage.units,
+                                   "seconds": round(seconds, 3), "inputs_sha256": inputs_sha256,
+                                   "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+        write_json(self.path, {"study": self.study, "stages": dict(sorted(self.entries.items()))})
+
+    def rate(self, name: str) -> float | None:
+        """Measured seconds per unit of the finished stages of rate ``name``."""
+        done = [e for e in self.entries.values() if e.get("rate") == name and e.get("units")]
+        units = sum(e["units"] for e in done)
+        return sum(e["seconds"] for e in done) / units if units else None
+
+
+@dataclass
+class Status:
+    """A stage in a plan: done or pending, and why."""
+
+    stage: Stage
+    done: bool
+    why: str = ""
+    seconds: float | None = None        # measured, for a stage this board's ledger has
+
+
+@dataclass
+class StudyResult:
+    """What a sitting did."""
+
+    ran: list[str] = field(default_factory=list)
+    done_before: list[str] = field(default_factory=list)
+    left: list[str] = field(default_factory=list)
+    stopped: bool = False               # at the --until deadline
+    seconds: float = 0.0
+
+
+def _check_output(board: Path, relative: str, expect: dict | None) -> None:
+    """SpecError naming the file when a committed record or checkpoint is corrupt or of
+    something other than ``expect``."""
+    path = board / relative
+    if relative.endswith(".json") and relative.startswith("records/"):
+        try:
+            record = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError):
+            raise SpecError(str(path), "not JSON", "a record written by rsobench evaluate: restore it from git or "
+                                                   "delete it to rerun its stage") from None
+        if not isinstance(record, dict) or "record_schema_version" not in record:
+            raise SpecError(str(path), "not a record", "a record written by rsobench evaluate (with "
+                                                       "record_schema_version)")
+        if expect:
+            found = {"spec_sha256": record.get("dataset", {}).get("spec_sha256"),
+                     "method": record.get("method", {}).get("name"),
+                     "preset": record.get("method", {}).get("params", {}).get("preset")}
+            _compare(path, found, expect)
+    elif relative.endswith(".pt") and expect:
+        from ..learn.checkpoint import load_checkpoint
+
+        data = load_checkpoint(path, str(path), expect.get("method"))
+        found = {"spec_sha256": (data.get("dataset") or {}).get("spec_sha256"), "method": data.get("method"),
+                 "preset": (data.get("settings") or {}).get("preset")}
+        _compare(path, found, expect)
+
+
+def _compare(path: Path, found: dict, expect: dict) -> None:
+    for key, value in expect.items():
+        if key in found and value is not None and found[key] != value:
+            raise SpecError(str(path), f"{key} {found[key]}", f"{key} {value}, as its stage declares (a foreign "
+                                                               "file: restore it from git, or choose another --board)")
+
+
+def inputs_sha256(board: Path, stage: Stage) -> str | None:
+    """The fingerprint of the board files a table or report stage is built from."""
+    if not stage.inputs:
+        return None
+    return canonical_sha256({p: sha256_file(board / p) if (board / p).is_file() else None for p in stage.inputs})
+
+
+def plan(study: Study, sitting: Sitting, stages: list[Stage] | None = None) -> list[Status]:
+    """Every stage of the study with its status in ``sitting.board``."""
+    stages = study.stages(sitting) if stages is None else stages
+    keys = [s.key for s in stages]
+    if len(set(keys)) != len(keys):
+        raise SpecError(f"study {study.name}", sorted(k for k in keys if keys.count(k) > 1)[0], "unique stage keys")
+    ledger = Ledger(sitting.board, study.name)
+    statuses: dict[str, Status] = {}
+    for stage in stages:
+        present = [o for o in stage.outputs if (sitting.board / o).is_file()]
+        for relative in present:
+            _check_output(sitting.board, relative, stage.expect)
+        entry = ledger.entries.get(stage.key)
+        seconds = entry["seconds"] if entry else None
+        if len(present) < len(stage.outputs):
+            missing = next(o for o in stage.outputs if o not in present)
+            statuses[stage.key] = Status(stage, False, f"no {missing}")
+        elif stage.inputs and entry and entry.get("inputs_sha256") != inputs_sha256(sitting.board, stage):
+            statuses[stage.key] = Status(stage, False, "its inputs changed", seconds)
+        else:
+            statuses[stage.key] = Status(stage, True, "", seconds)
+    for stage in reversed(stages):        # inputs of later stages only: done when those are
+        status = statuses[stage.key]
+        if not status.done and stage.needed_by and all(statuses[k].done for k in stage.needed_by if k in statuses):
+            status.done, status.why = True, "not needed: every stage that uses it is done"
+    return [statuses[k] for k in keys]
+
+
+def estimate(stage: Stage, ledger: Ledger) -> float:
+    """Seconds a stage should take: its units at the measured rate of its kind, else the
+    2-core figure."""
+    rate = ledger.rate(stage.rate)
+    if rate is None:
+        rate = RATES.get(stage.rate, RATES.get(stage.kind, 1.0))
+    return stage.units * rate
+
+
+def duration(seconds: float | None) -> str:
+    """``45 s``, ``12 min``, ``2.5 h``."""
+    if seconds is None:
+        return "?"
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
+    """The plan as the CLI prints it: one line per stage, then what is left."""
+    ledger = Ledger(sitting.board, study.name)
+    todo = [s for s in statuses if not s.done]
+    lines = [f"study {study.name}: {study.description}",
+             f"  board {sitting.board}; cache {sitting.cache}; seeds {' '.join(map(str, sitting.seeds))}; "
+             f"device {sitting.device}; {len(statuses) - len(todo)} of {len(statuses)} stages done"]
+    width = max((len(s.stage.what) for s in statuses), default=10)
+    for s in statuses:
+        if s.done:
+            state = f"done ({s.why})" if s.why else "done" + (f" in {duration(s.seconds)}" if s.seconds else "")
+        else:
+            state = f"pending ({s.why}), ~{duration(estimate(s.stage, ledger))}"
+        lines.append(f"  {s.stage.kind:8s} {s.stage.what:{width}s} {s.stage.units:>9,} {s.stage.unit:8s} {state}")
+    left = sum(estimate(s.stage, ledger) for s in todo)
+    lines.append(f"  pending: {len(todo)} stages, ~{duration(left)} on this machine (measured rates of finished "
+                 "stages, else 2-core figures)")
+    return "\n".join(lines)
+
+
+def run_study(study: Study, sitting: Sitting, until: float | None = None) -> StudyResult:
+    """Run the study's pending stages in order (see the module docstring).
+
+    Parameters
+    ----------
+    study, sitting : Study, Sitting
+    until : float, optional
+        Seconds from now: start no stage whose estimate would end past them.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        On Ctrl-C, after saying which stage was stopped (finished stages are kept).
+    """
+    start = time.perf_counter()
+    deadline = None if until is None else start + until
+    result = StudyResult()
+    statuses = plan(study, sitting)
+    result.done_before = [s.stage.key for s in statuses if s.done]
+    sitting.echo(plan_text(study, sitting, statuses))
+    ledger = Ledger(sitting.board, study.name)
+    while True:
+        todo = [s.stage for s in statuses if not s.done]
+        if not todo:
+            break
+        again = [s.key for s in todo if s.key in result.ran]
+        if again:
+            raise RuntimeError(f"study {study.name}: stage {again[0]} ran but is pending again")
+        for i, stage in enumerate(todo, 1):
+            expected = estimate(stage, ledger)
+            left = sum(estimate(s, ledger) for s in todo[i - 1:])
+            if deadline is not None and time.perf_counter() + expected > deadline:
+                result.stopped = True
+                result.left = [s.key for s in todo[i - 1:]]
+                sitting.echo(f"stopping before {stage.key} (~{duration(expected)}): the deadline is in "
+                             f"{duration(max(deadline - time.perf_counter(), 0))}. Done: "
+                             f"{len(result.done_before) + len(result.ran)} stages; left: {len(result.left)} "
+                             f"(~{duration(left)}). Run the same command again to go on.")
+                result.seconds = time.perf_counter() - start
+                return result
+            sitting.echo(f"[{i}/{len(todo)}] {stage.kind}: {stage.what} (~{duration(expected)}; "
+                         f"~{duration(left)} left)")
+            t0 = time.perf_counter()
+            try:
+                stage.run(sitting)
+            except KeyboardInterrupt:
+                sitting.echo(f"interrupted during {stage.key}: {len(result.ran)} stages finished in this sitting "
+                             "are kept; run the same command again to finish it")
+                raise
+            seconds = time.perf_counter() - t0
+            missing = [o for o in stage.outputs if not (sitting.board / o).is_file()]
+            if missing:
+                raise DatasetError(f"study {study.name}: stage {stage.key} finished without writing "
+                                   f"{sitting.board / missing[0]}")
+            ledger.finish(stage, seconds, inputs_sha256(sitting.board, stage))
+            result.ran.append(stage.key)
+            sitting.echo(f"    done in {duration(seconds)}")
+        statuses = plan(study, sitting)       # stages the finished ones made possible
+    result.seconds = time.perf_counter() - start
+    sitting.echo(f"study {study.name}: {len(result.ran)} stages run, {len(result.done_before)} done before, in "
+                 f"{duration(result.seconds)}; board {sitting.board}")
+    return result

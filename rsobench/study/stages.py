@@ -1,0 +1,270 @@
+"""The stages studies are made of: a dataset, a recovery row, a U-Net, a pose model, a
+control, the tables and the study's report (:class:`rsobench.study.engine.Stage`).
+
+Each builder knows, before anything runs, which files its stage leaves in the board: a
+record's place follows from the dataset, condition, split, method label and recovery label
+(:func:`rsobench.bench.records.record_path`; labels from
+:func:`rsobench.methods.store.method_label` and :func:`rsobench.learn.train.run_label`), so
+a board committed by an earlier sitting, or by the runner scripts before the engine,
+counts as done.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Callable
+
+from ..bench.records import record_label, record_path
+from ..files import write_json
+from ..methods.store import CLEAN, method_label
+from .engine import DATASET_CARDS, LEDGER_FILE, Ledger, Sitting, Stage, dataset_card, duration
+
+RECORDS = "records"
+
+
+def frames(spec) -> int:
+    """Frames of a spec: the grid's product, or the uniform count."""
+    o = spec.orientations
+    return math.prod(o.steps) if o.kind == "euler-grid" else o.count
+
+
+def split_size(spec, split: str) -> int:
+    """Images of a split, from the spec's fractions (before the dataset exists)."""
+    return max(1, round(frames(spec) * getattr(spec.splits, split)))
+
+
+def first_condition(spec) -> str:
+    return spec.conditions[0].name
+
+
+def record_files(spec, condition: str, task: str, label: str, recovery_label: str | None = None,
+                 split: str = "test") -> tuple[str, str]:
+    """A record and its per-image results, relative to the board."""
+    path = record_path(RECORDS, spec.dataset_id, condition, split, task, label, recovery_label)
+    return path.as_posix(), path.with_suffix(".parquet").as_posix()
+
+
+def recovery_label(method: str, params: dict | None = None, noise: str = "estimated") -> str:
+    """The label of a pose input: a recovery run's label, or ``clean``."""
+    return CLEAN if method == CLEAN else method_label(method, params, noise)
+
+
+def trained_in(spec, condition: str, home_spec, home_condition: str) -> dict | None:
+    """The domain a model learnt in, where it is scored elsewhere (the record label's suffix)."""
+    if spec.sha256() == home_spec.sha256() and condition == home_condition:
+        return None
+    return {"dataset_id": home_spec.dataset_id, "condition": home_condition}
+
+
+def _expect(spec, method: str, preset: str | None = None) -> dict:
+    return {"spec_sha256": spec.sha256(), "method": method, "preset": preset}
+
+
+def dataset_stage(spec, needed_by: tuple[str, ...]) -> Stage:
+    """Generate a dataset into the cache; the board keeps its card (id, spec hash, counts,
+    the sha256 of its files' hashes), against which a regenerated copy is checked. Needed
+    only by the stages that read it."""
+    card = f"{DATASET_CARDS}/{spec.dataset_id}.json"
+
+    def run(sitting: Sitting) -> None:
+        folder = sitting.dataset(spec)
+        write_json(sitting.board / card, {k: v for k, v in dataset_card(folder).items() if k != "files"})
+
+    return Stage(f"dataset/{spec.dataset_id}", "dataset", f"dataset {spec.dataset_id}", (card,), run,
+                 frames(spec), "frames", "render", needed_by=needed_by)
+
+
+def restore_stage(spec, method: str, params: dict | None = None, condition: str | None = None,
+                  noise: str = "estimated") -> Stage:
+    """A recovery method scored on the test split (its record, per-image results and examples)."""
+    from ..bench.evaluate import evaluate
+
+    condition = condition or first_condition(spec)
+    label = method_label(method, params, noise)
+
+    def run(sitting: Sitting) -> None:
+        sitting.publish_record(evaluate(method, sitting.dataset(spec), condition=condition, params=params,
+                                        out=sitting.results, progress=sitting.progress, noise=noise))
+
+    return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore",
+                 f"{label} on {spec.dataset_id}/{condition} test", record_files(spec, condition, "recovery", label),
+                 run, split_size(spec, "test"), "images", f"restore:{method}", _expect(spec, method))
+
+
+def unet_checkpoint(spec, method: str, seed: int, epochs: int | None, condition: str) -> str:
+    """Where a U-Net train stage leaves its ``best.pt`` in the board."""
+    from ..learn.train import run_label, train_settings
+
+    label = run_label(method, train_settings(method, None, epochs, None, seed))
+    return f"checkpoints/{spec.dataset_id}/{condition}/{label}/best.pt"
+
+
+def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by: tuple[str, ...],
+                     condition: str | None = None, noise: str = "estimated", upstream: dict | None = None) -> Stage:
+    """Train a U-Net (``unet``, or ``gk-unet`` on GK-Tikhonov restorations with the
+    parameters ``upstream``) and keep its ``best.pt`` and ``log.csv`` in the board: the
+    stages that restore with it (its scores, the pose models on its output) need it."""
+    from ..learn.train import train, train_settings
+
+    condition = condition or first_condition(spec)
+    checkpoint = unet_checkpoint(spec, method, seed, epochs, condition)
+    settings = train_settings(method, None, epochs, None, seed)
+
+    def run(sitting: Sitting) -> None:
+        result = train(method, sitting.dataset(spec), condition=condition, epochs=epochs, seed=seed,
+                       out=sitting.checkpoints, results=sitting.results, device=sitting.device,
+                       progress=sitting.progress, recovery_params=upstream, noise=noise)
+        sitting.publish_file(result.log, str(Path(checkpoint).with_name("log.csv")))
+        sitting.publish_file(result.best, checkpoint)
+
+    what = f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs)"
+    return Stage(f"train/{spec.dataset_id}/{condition}/{method}/seed{seed}", "train", what,
+                 (checkpoint, str(Path(checkpoint).with_name("log.csv"))), run,
+                 settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
+                 _expect(spec, method, settings.preset), needed_by=needed_by)
+
+
+def unet_score_stage(spec, method: str, checkpoint: str, home_spec=None, home_condition: str | None = None,
+                     condition: str | None = None, noise: str = "estimated", seed: int = 0) -> Stage:
+    """A trained U-Net (its ``checkpoint`` in the board) scored on a test split, in its own
+    domain or (``home_spec``, ``home_condition``) as a transfer result."""
+    from ..bench.evaluate import evaluate
+    from ..learn.train import run_label, train_settings
+
+    condition = condition or first_condition(spec)
+    home_spec, home_condition = home_spec or spec, home_condition or condition
+    label = record_label(run_label(method, train_settings(method, None, None, None, seed)),
+                         trained_in(spec, condition, home_spec, home_condition))
+
+    def run(sitting: Sitting) -> None:
+        sitting.publish_record(evaluate(method, sitting.dataset(spec), condition=condition,
+                                        params={"checkpoint": str(sitting.board / checkpoint)},
+                                        out=sitting.results, progress=sitting.progress, noise=noise))
+
+    return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore",
+                 f"{label} on {spec.dataset_id}/{condition} test", record_files(spec, condition, "recovery", label),
+                 run, split_size(spec, "test"), "images", f"restore:{method}", _expect(spec, method, "cpu"))
+
+
+def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int | None,
+               condition: str | None = None, noise: str = "estimated", params: dict | None = None,
+               method: str = "resnet18-svd", score_on: tuple = (), key_suffix: str = "") -> Stage:
+    """Train a pose model on a recovery variant's output (``variant``, ``variant_params``; a
+    U-Net's checkpoint as a board path) and score it on the test split, in its own domain
+    and on each (spec, condition) of ``score_on`` (transfer results). Its checkpoint stays in
+    the cache: the stage's outputs are its records."""
+    from ..bench.evaluate import evaluate
+    from ..learn.train import run_label, train, train_settings
+
+    condition = condition or first_condition(spec)
+    settings = train_settings(method, params, epochs, None, seed)
+    label = run_label(method, settings)
+    rlabel = recovery_label(variant, variant_params, noise)
+    targets = [(spec, condition), *score_on]
+    outputs = tuple(f for s, c in targets for f in record_files(
+        s, c, "pose", record_label(label, trained_in(s, c, spec, condition)), rlabel))
+
+    def resolved(sitting: Sitting) -> dict:
+        return {k: str(sitting.board / v) if k == "checkpoint" else v for k, v in variant_params.items()}
+
+    def run(sitting: Sitting) -> None:
+        inputs = resolved(sitting)
+        result = train(method, sitting.dataset(spec), condition=condition, params=params, epochs=epochs, seed=seed,
+                       recovery=variant, recovery_params=inputs, out=sitting.checkpoints, results=sitting.results,
+                       device=sitting.device, progress=sitting.progress, noise=noise)
+        for target, target_condition in targets:
+            sitting.publish_record(evaluate(method, sitting.dataset(target), condition=target_condition,
+                                            recovery=variant, recovery_params=inputs if target is spec else {},
+                                            params={"checkpoint": str(result.best), "device": sitting.device},
+                                            out=sitting.results, progress=sitting.progress, noise=noise))
+
+    tag = f" [{key_suffix}]" if key_suffix else ""
+    what = f"train {method} on {variant} of {spec.dataset_id}/{condition}{tag}, seed {seed} ({settings.epochs} epochs)"
+    if score_on:
+        what += f", scored on {len(targets)} columns"
+    return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "train", what, outputs, run,
+                 settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
+                 _expect(spec, method, settings.preset))
+
+
+def control_stage(spec, method: str, variant: str = "none", variant_params: dict | None = None,
+                  params: dict | None = None, condition: str | None = None, noise: str = "estimated") -> Stage:
+    """A pose method that learns nothing (``nearest-train``, which fits the train split of
+    its input, and ``random``) scored on a recovery variant's test output."""
+    from ..bench.evaluate import evaluate
+
+    condition = condition or first_condition(spec)
+    variant_params = variant_params or {}
+    label, rlabel = method_label(method, params), recovery_label(variant, variant_params, noise)
+
+    def run(sitting: Sitting) -> None:
+        inputs = {k: str(sitting.board / v) if k == "checkpoint" else v for k, v in variant_params.items()}
+        sitting.publish_record(evaluate(method, sitting.dataset(spec), condition=condition, params=params,
+                                        recovery=variant, recovery_params=inputs, out=sitting.results,
+                                        progress=sitting.progress, noise=noise))
+
+    return Stage(f"evaluate/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "evaluate",
+                 f"{label} on {rlabel} of {spec.dataset_id}/{condition}", record_files(spec, condition, "pose", label,
+                                                                                       rlabel),
+                 run, split_size(spec, "test"), "images", "evaluate", _expect(spec, method))
+
+
+def record_inputs(stages: list[Stage]) -> tuple[str, ...]:
+    """The records (JSON) that ``stages`` leave in the board: what tables are built from."""
+    return tuple(sorted({o for s in stages for o in s.outputs if o.startswith(RECORDS + "/")}))
+
+
+def table_stage(specs: list, inputs: tuple[str, ...], outputs: tuple[str, ...], transfer: bool = False) -> Stage:
+    """The leaderboard tables and plots of ``specs``' datasets from the board's records
+    (and the transfer table, with ``transfer``)."""
+    from ..bench.leaderboard import build_leaderboard
+
+    def run(sitting: Sitting) -> None:
+        text = build_leaderboard(sitting.board / RECORDS, sitting.board, [s.dataset_id for s in specs])
+        if transfer:
+            from .transfer import write_transfer_tables
+
+            text += "\n" + write_transfer_tables(sitting.board / RECORDS, sitting.board)
+        sitting.echo(text)
+
+    return Stage("table/leaderboard", "table", f"tables of {', '.join(s.dataset_id for s in specs)}", outputs, run,
+                 inputs=inputs)
+
+
+def board_tables(spec, condition: str | None = None, pose: bool = True) -> tuple[str, ...]:
+    """The main tables a board holds for a dataset's condition."""
+    stem = f"{spec.dataset_id}-{condition or first_condition(spec)}-test"
+    return (f"{stem}-recovery.md",) + ((f"{stem}-pose.md",) if pose else ())
+
+
+def report_stage(inputs: tuple[str, ...], command: Callable[[Sitting], str]) -> Stage:
+    """``STUDY.md``: the study's stages, each with its measured time and outputs, the total,
+    and the command that resumes it; rebuilt when the records change."""
+
+    def run(sitting: Sitting) -> None:
+        from ..files import atomic_write
+        from .engine import plan
+
+        ledger = Ledger(sitting.board, sitting.study.name)
+        statuses = plan(sitting.study, sitting)
+        lines = [f"# Study `{sitting.study.name}`", "", sitting.study.description, "",
+                 f"Resume or rerun: `{command(sitting)}`. A stage is done when its outputs are in this folder "
+                 f"(`{LEDGER_FILE}` holds each stage's measured time); see `docs/studies.md`.", "",
+                 "| Stage | Kind | Size | Measured | Outputs |", "|---|---|---|---|---|"]
+        total = 0.0
+        for s in statuses:
+            entry = ledger.entries.get(s.stage.key)
+            seconds = entry["seconds"] if entry else None
+            total += seconds or 0.0
+            state = duration(seconds) if seconds is not None else ("done" if s.done else "pending")
+            if s.stage.key == "report/study":
+                state = "this file"
+            lines.append(f"| {s.stage.what} | {s.stage.kind} | {s.stage.units:,} {s.stage.unit} | {state} | "
+                         f"{len(s.stage.outputs)} |")
+        lines += ["", f"Measured time of the stages in the ledger: {duration(total)} on "
+                      "the machines that ran them (2 CPU cores unless a record says otherwise)."]
+        atomic_write(sitting.board / "STUDY.md", lambda tmp: tmp.write_text("\n".join(lines) + "\n"))
+
+    return Stage("report/study", "report", "STUDY.md (stages, times, how to resume)", ("STUDY.md",), run,
+                 inputs=inputs)

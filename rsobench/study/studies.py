@@ -1,0 +1,96 @@
+"""The shipped studies, each declared here with every stage it runs.
+
+- ``tiny``: a stage of each kind on ``iss-tiny`` in a couple of minutes (the tests' study);
+- ``leaderboard``: the committed main leaderboard on ``iss-small-1.0.0`` (``make
+  leaderboard``): the classical recovery rows, ``unet`` and ``gk-unet`` (seed 0), the pose
+  recipe on every recovery variant and on the clean oracle with 3 seeds, ``nearest-train``
+  on each, ``random``, the tables;
+- ``demo``: the leaderboard's stages on a demo budget (1 U-Net epoch, 3 pose epochs, seed
+  0; ``make demo``), in a board that is never committed.
+
+Run one with ``rsobench study run NAME`` (:mod:`rsobench.study.engine`).
+"""
+
+from __future__ import annotations
+
+from ..errors import SpecError
+from .engine import Sitting, Stage, Study
+from .protocols import CLASSICAL, POSE_INPUTS, POSE_METHOD, UNETS
+from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
+                     restore_stage, table_stage, unet_checkpoint, unet_score_stage, unet_train_stage)
+
+LEADERBOARD_SPEC = "iss-small-1.0.0"
+DEMO_BUDGET = {"unet": 1, "pose": 3}        # epochs: the demo budget (the pose table's Epochs column shows it)
+
+
+def _spec(name: str):
+    from ..dataset.spec import find_spec, load_spec
+
+    return load_spec(find_spec(name))
+
+
+def leaderboard_stages(spec, seeds: tuple[int, ...], unet_epochs: int | None = None,
+                       pose_epochs: int | None = None, variants: tuple[str, ...] = POSE_INPUTS,
+                       classical: tuple[str, ...] = CLASSICAL) -> list[Stage]:
+    """Every row of a dataset's leaderboard: ``classical`` recovery rows; ``unet`` and
+    ``gk-unet`` trained (seed 0) and scored; for each pose input of ``variants`` the pose
+    recipe trained and scored per seed, and ``nearest-train``; ``random``; the tables and
+    the study's report."""
+    rows: list[Stage] = [restore_stage(spec, method) for method in classical]
+    checkpoints = {m: unet_checkpoint(spec, m, 0, unet_epochs, spec.conditions[0].name) for m in UNETS}
+    users: dict[str, list[str]] = {m: [] for m in UNETS}      # the stages that restore with each U-Net
+
+    def add(stage: Stage, unet: str | None = None) -> None:
+        rows.append(stage)
+        if unet:
+            users[unet].append(stage.key)
+
+    for method in UNETS:
+        add(unet_score_stage(spec, method, checkpoints[method]), method)
+    for variant in variants:
+        unet = variant if variant in checkpoints else None
+        params = {"checkpoint": checkpoints[variant]} if unet else {}
+        for seed in seeds:
+            add(pose_stage(spec, variant, params, seed, pose_epochs), unet)
+        add(control_stage(spec, "nearest-train", variant, params), unet)
+    add(control_stage(spec, "random"))
+    trains = [unet_train_stage(spec, m, 0, unet_epochs, needed_by=tuple(users[m])) for m in UNETS]
+    inputs = record_inputs(rows)
+    stages = [dataset_stage(spec, needed_by=tuple(s.key for s in trains + rows)), *trains, *rows]
+    return stages + [table_stage([spec], inputs, board_tables(spec)),
+                     report_stage(inputs, lambda sitting: f"rsobench study run {sitting.study.name}")]
+
+
+def _tiny(sitting: Sitting) -> list[Stage]:
+    spec = _spec("iss-tiny")
+    return leaderboard_stages(spec, sitting.seeds, unet_epochs=1, pose_epochs=1, variants=("none", "unet"),
+                              classical=("none", "gk-tikhonov"))
+
+
+def _leaderboard(sitting: Sitting) -> list[Stage]:
+    return leaderboard_stages(_spec(LEADERBOARD_SPEC), sitting.seeds)
+
+
+def _demo(sitting: Sitting) -> list[Stage]:
+    return leaderboard_stages(_spec(LEADERBOARD_SPEC), sitting.seeds, DEMO_BUDGET["unet"], DEMO_BUDGET["pose"])
+
+
+STUDIES = {
+    "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
+                          "recipe on none and on the U-Net's output with nearest-train, random, the tables "
+                          "(1 epoch each; a couple of minutes)", "leaderboard/tiny", (0,), _tiny),
+    "leaderboard": Study("leaderboard", f"the main leaderboard on {LEADERBOARD_SPEC}: the classical recovery rows, "
+                                        "unet and gk-unet (seed 0), resnet18-svd on every recovery variant and the "
+                                        "clean oracle (3 seeds), nearest-train on each, random, at the presets' "
+                                        "budgets", "leaderboard", (0, 1, 2), _leaderboard),
+    "demo": Study("demo", f"the leaderboard's stages on {LEADERBOARD_SPEC} at a demo budget (U-Nets "
+                          f"{DEMO_BUDGET['unet']} epoch, resnet18-svd {DEMO_BUDGET['pose']} epochs, seed 0)",
+                  "leaderboard/demo", (0,), _demo),
+}
+
+
+def get_study(name: str) -> Study:
+    """The shipped study of that name (SpecError naming the allowed ones)."""
+    if name not in STUDIES:
+        raise SpecError("study", name, f"one of {', '.join(STUDIES)}")
+    return STUDIES[name]

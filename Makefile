@@ -15,34 +15,27 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[test]"
 	touch $(STAMP)
 
-# The demo and the committed tables run on iss-small 1.0.0 (datasets/iss-small-1.0.0.toml): the
-# renders, splits and nominal frames of the default iss-small 1.1.0, without its four other
-# conditions (whose ePSFs would add minutes to the demo and are scored by the transfer run).
-DEMO_SPEC := iss-small-1.0.0
-DEMO_DATASET := data/iss-small-1.0.0
-# make demo: every row with one seed, on a demo budget (the pose table's Epochs column says so)
-DEMO_UNET_EPOCHS ?= 1
-DEMO_POSE_EPOCHS ?= 3
-# make leaderboard: the committed tables, every learned pose row trained with 3 seeds at the presets' budgets
-SEEDS ?= 0 1 2
+# Studies (rsobench study list): a stage is done when its outputs are in the study's board;
+# datasets, restored images and training runs go to the cache ($RSOBENCH_CACHE, default
+# ~/.cache/rsobench) and are regenerated when a pending stage needs them. UNTIL=2h30m stops a
+# sitting at a stage boundary before that deadline; the same command goes on from there.
+# make demo: the leaderboard study on iss-small-1.0.0 at a demo budget (seed 0, 1 U-Net epoch,
+# 3 pose epochs; the pose table's Epochs column says so), its board in results/leaderboard.
+# make leaderboard: the committed leaderboard/ (3 seeds, the presets' budgets).
+# make transfer: the committed leaderboard/transfer/ (hours on 2 cores).
+UNTIL ?=
+STUDY_ARGS = $(if $(UNTIL),--until $(UNTIL))
 
 .PHONY: leaderboard transfer
 
 demo: $(STAMP)
-	$(BIN)/rsobench generate --spec $(DEMO_SPEC) --out data
-	$(BIN)/python benchmarks/leaderboard_run.py --dataset $(DEMO_DATASET) --results results --checkpoints checkpoints \
-		--board results/leaderboard --seeds 0 --unet-epochs $(DEMO_UNET_EPOCHS) --pose-epochs $(DEMO_POSE_EPOCHS)
+	$(BIN)/rsobench study run demo --board results/leaderboard --no-progress $(STUDY_ARGS)
 
 leaderboard: $(STAMP)
-	$(BIN)/rsobench generate --spec $(DEMO_SPEC) --out data
-	$(BIN)/python benchmarks/leaderboard_run.py --dataset $(DEMO_DATASET) --results results-published \
-		--checkpoints checkpoints-published --board leaderboard --seeds $(SEEDS)
+	$(BIN)/rsobench study run leaderboard --no-progress $(STUDY_ARGS)
 
-# make transfer: the transfer table (methods learnt on iss-small 1.1.0 nominal, scored on every condition,
-# the high pass and the SL-16 rocket body, with in-domain references); several hours on 2 cores, resumable
 transfer: $(STAMP)
-	$(BIN)/python benchmarks/transfer_run.py --data data --results results-transfer --checkpoints checkpoints-transfer \
-		--board leaderboard/transfer --seeds $(SEEDS)
+	$(BIN)/rsobench study run transfer --no-progress $(STUDY_ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

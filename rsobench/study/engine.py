@@ -80,7 +80,7 @@ class Stage:
         Its size (``units`` of ``unit``), and the rate its estimate uses (seconds per unit,
         measured on finished stages of that rate, else :data:`RATES`).
     expect : dict, optional
-        What a record or checkpoint among ``outputs`` must be of: ``spec_sha256`` (its
+        Per output (a record or a checkpoint), what it must be of: ``spec_sha256`` (its
         dataset's spec), ``method``, ``preset``. A committed file of anything else is an
         error, never overwritten.
     inputs : tuple of str
@@ -322,7 +322,7 @@ def plan(study: Study, sitting: Sitting, stages: list[Stage] | None = None) -> l
     for stage in stages:
         present = [o for o in stage.outputs if (sitting.board / o).is_file()]
         for relative in present:
-            _check_output(sitting.board, relative, stage.expect)
+            _check_output(sitting.board, relative, (stage.expect or {}).get(relative))
         entry = ledger.entries.get(stage.key)
         seconds = entry["seconds"] if entry else None
         if len(present) < len(stage.outputs):

@@ -57,8 +57,11 @@ def trained_in(spec, condition: str, home_spec, home_condition: str) -> dict | N
     return {"dataset_id": home_spec.dataset_id, "condition": home_condition}
 
 
-def _expect(spec, method: str, preset: str | None = None) -> dict:
-    return {"spec_sha256": spec.sha256(), "method": method, "preset": preset}
+def _expect(outputs, method: str, preset: str | None = None) -> dict:
+    """Each output's expectation: the spec of its dataset (``outputs``: (spec, files)
+    pairs), the method and the preset."""
+    return {f: {"spec_sha256": spec.sha256(), "method": method, "preset": preset} for spec, files in outputs
+            for f in files}
 
 
 def dataset_stage(spec, needed_by: tuple[str, ...]) -> Stage:
@@ -82,14 +85,15 @@ def restore_stage(spec, method: str, params: dict | None = None, condition: str 
 
     condition = condition or first_condition(spec)
     label = method_label(method, params, noise)
+    files = record_files(spec, condition, "recovery", label)
 
     def run(sitting: Sitting) -> None:
         sitting.publish_record(evaluate(method, sitting.dataset(spec), condition=condition, params=params,
                                         out=sitting.results, progress=sitting.progress, noise=noise))
 
     return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore",
-                 f"{label} on {spec.dataset_id}/{condition} test", record_files(spec, condition, "recovery", label),
-                 run, split_size(spec, "test"), "images", f"restore:{method}", _expect(spec, method))
+                 f"{label} on {spec.dataset_id}/{condition} test", files, run, split_size(spec, "test"), "images",
+                 f"restore:{method}", _expect([(spec, files)], method))
 
 
 def unet_checkpoint(spec, method: str, seed: int, epochs: int | None, condition: str) -> str:
@@ -122,7 +126,7 @@ def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by
     return Stage(f"train/{spec.dataset_id}/{condition}/{method}/seed{seed}", "train", what,
                  (checkpoint, str(Path(checkpoint).with_name("log.csv"))), run,
                  settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
-                 _expect(spec, method, settings.preset), needed_by=needed_by)
+                 _expect([(spec, (checkpoint,))], method, settings.preset), needed_by=needed_by)
 
 
 def unet_score_stage(spec, method: str, checkpoint: str, home_spec=None, home_condition: str | None = None,
@@ -142,9 +146,42 @@ def unet_score_stage(spec, method: str, checkpoint: str, home_spec=None, home_co
                                         params={"checkpoint": str(sitting.board / checkpoint)},
                                         out=sitting.results, progress=sitting.progress, noise=noise))
 
-    return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore",
-                 f"{label} on {spec.dataset_id}/{condition} test", record_files(spec, condition, "recovery", label),
-                 run, split_size(spec, "test"), "images", f"restore:{method}", _expect(spec, method, "cpu"))
+    files = record_files(spec, condition, "recovery", label)
+    return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore", f"{label} on {spec.dataset_id}/{condition} "
+                 "test", files, run, split_size(spec, "test"), "images", f"restore:{method}",
+                 _expect([(spec, files)], method, "cpu"))
+
+
+def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None = None,
+               condition: str | None = None, noise: str = "estimated") -> Stage:
+    """Train a U-Net on ``spec``'s ``condition`` and score it on each (spec, condition) of
+    ``targets`` (its own domain among them, or transfer results elsewhere). Its checkpoint
+    stays in the cache: the stage's outputs are its records (a deleted one reruns the
+    stage, whose training resumes from the cache or runs again)."""
+    from ..bench.evaluate import evaluate
+    from ..learn.train import run_label, train, train_settings
+
+    condition = condition or first_condition(spec)
+    settings = train_settings(method, None, epochs, None, seed)
+    label = run_label(method, settings)
+    files = [(t, record_files(t, c, "recovery", record_label(label, trained_in(t, c, spec, condition))))
+             for t, c in targets]
+    outputs = tuple(f for _, pair in files for f in pair)
+
+    def run(sitting: Sitting) -> None:
+        result = train(method, sitting.dataset(spec), condition=condition, epochs=epochs, seed=seed,
+                       out=sitting.checkpoints, results=sitting.results, device=sitting.device,
+                       progress=sitting.progress, noise=noise)
+        for target, target_condition in targets:
+            sitting.publish_record(evaluate(method, sitting.dataset(target), condition=target_condition,
+                                            params={"checkpoint": str(result.best)}, out=sitting.results,
+                                            progress=sitting.progress, noise=noise))
+
+    where = f"{targets[0][0].dataset_id}/{targets[0][1]}" if len(targets) == 1 else f"{len(targets)} columns"
+    return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{label}", "train",
+                 f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs), "
+                 f"scored on {where}", outputs, run, settings.epochs * split_size(spec, "train"), "samples",
+                 f"train:{method}", _expect(files, method, settings.preset))
 
 
 def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int | None,
@@ -162,8 +199,9 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
     label = run_label(method, settings)
     rlabel = recovery_label(variant, variant_params, noise)
     targets = [(spec, condition), *score_on]
-    outputs = tuple(f for s, c in targets for f in record_files(
-        s, c, "pose", record_label(label, trained_in(s, c, spec, condition)), rlabel))
+    files = [(t, record_files(t, c, "pose", record_label(label, trained_in(t, c, spec, condition)), rlabel))
+             for t, c in targets]
+    outputs = tuple(f for _, pair in files for f in pair)
 
     def resolved(sitting: Sitting) -> dict:
         return {k: str(sitting.board / v) if k == "checkpoint" else v for k, v in variant_params.items()}
@@ -185,7 +223,7 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
         what += f", scored on {len(targets)} columns"
     return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "train", what, outputs, run,
                  settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
-                 _expect(spec, method, settings.preset))
+                 _expect(files, method, settings.preset))
 
 
 def control_stage(spec, method: str, variant: str = "none", variant_params: dict | None = None,
@@ -204,10 +242,10 @@ def control_stage(spec, method: str, variant: str = "none", variant_params: dict
                                         recovery=variant, recovery_params=inputs, out=sitting.results,
                                         progress=sitting.progress, noise=noise))
 
+    files = record_files(spec, condition, "pose", label, rlabel)
     return Stage(f"evaluate/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "evaluate",
-                 f"{label} on {rlabel} of {spec.dataset_id}/{condition}", record_files(spec, condition, "pose", label,
-                                                                                       rlabel),
-                 run, split_size(spec, "test"), "images", "evaluate", _expect(spec, method))
+                 f"{label} on {rlabel} of {spec.dataset_id}/{condition}", files, run, split_size(spec, "test"),
+                 "images", "evaluate", _expect([(spec, files)], method))
 
 
 def record_inputs(stages: list[Stage]) -> tuple[str, ...]:

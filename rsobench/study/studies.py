@@ -6,7 +6,9 @@
   recipe on every recovery variant and on the clean oracle with 3 seeds, ``nearest-train``
   on each, ``random``, the tables;
 - ``demo``: the leaderboard's stages on a demo budget (1 U-Net epoch, 3 pose epochs, seed
-  0; ``make demo``), in a board that is never committed.
+  0; ``make demo``), in a board that is never committed;
+- ``transfer``: methods learnt on the station's nominal condition scored on every (object,
+  pass, condition) column, with in-domain references (``make transfer``).
 
 Run one with ``rsobench study run NAME`` (:mod:`rsobench.study.engine`).
 """
@@ -17,9 +19,14 @@ from ..errors import SpecError
 from .engine import Sitting, Stage, Study
 from .protocols import CLASSICAL, POSE_INPUTS, POSE_METHOD, UNETS
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
-                     restore_stage, table_stage, unet_checkpoint, unet_score_stage, unet_train_stage)
+                     restore_stage, table_stage, unet_checkpoint, unet_score_stage, unet_stage, unet_train_stage)
 
 LEADERBOARD_SPEC = "iss-small-1.0.0"
+# the transfer table: the station (every condition of iss-small 1.1.0 and the high pass) and
+# the rocket body; methods learnt on the station's nominal condition (pose: on each object's)
+STATION, HIGH_PASS, ROCKET_BODY = "iss-small", "iss-small-high", "sl16-small"
+REFERENCE_CONDITION = "nominal"
+IN_DOMAIN = (("iss-small", "poor-seeing"), ("iss-small", "twilight"))    # columns whose U-Nets are retrained there
 DEMO_BUDGET = {"unet": 1, "pose": 3}        # epochs: the demo budget (the pose table's Epochs column shows it)
 
 
@@ -61,6 +68,39 @@ def leaderboard_stages(spec, seeds: tuple[int, ...], unet_epochs: int | None = N
                      report_stage(inputs, lambda sitting: f"rsobench study run {sitting.study.name}")]
 
 
+def transfer_stages(seeds: tuple[int, ...], in_domain: tuple = IN_DOMAIN) -> list[Stage]:
+    """The transfer table: the classical recovery rows on every column (each with its own
+    ePSF); ``unet`` and ``gk-unet`` trained on the station's nominal condition and scored on
+    every column; ``resnet18-svd`` trained on each object's nominal condition and scored on
+    that object's columns (a pose means something only for the object it was learnt on),
+    with ``nearest-train`` fitted in each column; ``unet`` and ``gk-unet`` retrained in the
+    ``in_domain`` columns (each column's in-domain reference); the tables."""
+    specs = {name: _spec(name) for name in (STATION, HIGH_PASS, ROCKET_BODY)}
+    station = [(specs[n], c.name) for n in (STATION, HIGH_PASS) for c in specs[n].conditions]
+    body = [(specs[ROCKET_BODY], c.name) for c in specs[ROCKET_BODY].conditions]
+    home, rows = specs[STATION], []
+    for target, condition in station + body:
+        rows += [restore_stage(target, method, condition=condition) for method in CLASSICAL]
+    for method in UNETS:
+        rows += [unet_stage(home, method, seed, tuple(station + body), condition=REFERENCE_CONDITION)
+                 for seed in seeds]
+    for columns in (station, body):
+        spec = columns[0][0]
+        others = tuple(c for c in columns if c != (spec, REFERENCE_CONDITION))
+        rows += [pose_stage(spec, "none", {}, seed, None, REFERENCE_CONDITION, score_on=others) for seed in seeds]
+        rows += [control_stage(t, "nearest-train", condition=c) for t, c in columns]
+    for name, condition in in_domain:
+        rows += [unet_stage(specs[name], method, seed, ((specs[name], condition),), condition=condition)
+                 for method in UNETS for seed in seeds]
+    inputs = record_inputs(rows)
+    users = tuple(s.key for s in rows)
+    reference = f"{home.dataset_id}-{REFERENCE_CONDITION}-test"
+    tables = (f"{reference}-transfer.md", f"{reference}-transfer-paired.md", f"{reference}-recovery.md")
+    return ([dataset_stage(spec, needed_by=users) for spec in specs.values()] + rows
+            + [table_stage(list(specs.values()), inputs, tables, transfer=True),
+               report_stage(inputs, lambda sitting: f"rsobench study run {sitting.study.name}")])
+
+
 def _tiny(sitting: Sitting) -> list[Stage]:
     spec = _spec("iss-tiny")
     return leaderboard_stages(spec, sitting.seeds, unet_epochs=1, pose_epochs=1, variants=("none", "unet"),
@@ -75,6 +115,10 @@ def _demo(sitting: Sitting) -> list[Stage]:
     return leaderboard_stages(_spec(LEADERBOARD_SPEC), sitting.seeds, DEMO_BUDGET["unet"], DEMO_BUDGET["pose"])
 
 
+def _transfer(sitting: Sitting) -> list[Stage]:
+    return transfer_stages(sitting.seeds)
+
+
 STUDIES = {
     "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
                           "recipe on none and on the U-Net's output with nearest-train, random, the tables "
@@ -86,6 +130,10 @@ STUDIES = {
     "demo": Study("demo", f"the leaderboard's stages on {LEADERBOARD_SPEC} at a demo budget (U-Nets "
                           f"{DEMO_BUDGET['unet']} epoch, resnet18-svd {DEMO_BUDGET['pose']} epochs, seed 0)",
                   "leaderboard/demo", (0,), _demo),
+    "transfer": Study("transfer", "methods learnt on iss-small-1.1.0/nominal scored on every condition of the "
+                                  "station, the high pass and the SL-16 rocket body, with in-domain U-Nets "
+                                  "retrained in the poor-seeing and twilight columns (3 seeds)", "leaderboard/transfer",
+                      (0, 1, 2), _transfer),
 }
 
 

@@ -1,0 +1,149 @@
+"""The stage engine on the shipped ``tiny`` study (a stage of each kind, for real): a study
+whose cache is wiped reruns nothing and rewrites nothing of its board; a deleted record
+reruns its stage alone, regenerating the missing dataset with the same hashes; ``--until``
+starts no stage it cannot finish; Ctrl-C keeps the finished stages; bad input is one line
+and exit 2, with nothing overwritten."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from rsobench.cli import main
+from rsobench.errors import SpecError
+from rsobench.study import engine
+from rsobench.study.engine import Sitting, Stage, Study, parse_until, plan, run_study
+from rsobench.study.studies import STUDIES, get_study
+
+
+def _files(board: Path) -> dict[str, bytes]:
+    return {p.relative_to(board).as_posix(): p.read_bytes() for p in sorted(board.rglob("*")) if p.is_file()}
+
+
+def _sitting(board: Path, cache: Path, lines: list | None = None) -> Sitting:
+    study = get_study("tiny")
+    return Sitting(study, board, cache, study.seeds, "cpu", progress=False,
+                   echo=(lines.append if lines is not None else lambda _: None))
+
+
+@pytest.fixture(scope="module")
+def tiny_board(tiny_dataset, tmp_path_factory):
+    """The tiny study run once, its cache seeded with the session's tiny dataset (the same
+    spec: the engine takes it as its own)."""
+    root = tmp_path_factory.mktemp("study")
+    board, cache = root / "board", root / "cache"
+    shutil.copytree(tiny_dataset, cache / "data" / tiny_dataset.name)
+    result = run_study(get_study("tiny"), _sitting(board, cache))
+    assert result.ran and not result.done_before
+    return board, cache, result
+
+
+def test_every_stage_leaves_its_outputs_and_the_tables_come_from_them(tiny_board):
+    board, _, result = tiny_board
+    import pandas as pd
+
+    assert {k.split("/")[0] for k in result.ran} == {"dataset", "train", "restore", "evaluate", "table", "report"}
+    assert all(s.done for s in plan(get_study("tiny"), _sitting(board, Path("/nonexistent"))))
+    pose = pd.read_csv(board / "iss-tiny-1.0.0-nominal-test-pose.csv")
+    record = json.loads((board / "records/iss-tiny-1.0.0/nominal/test/pose/unet-cpu/resnet18-svd-cpu.json").read_text())
+    row = pose[(pose.method == "resnet18-svd-cpu") & (pose.recovery == "unet-cpu")].iloc[0]
+    assert row.angular_error == pytest.approx(record["metrics"]["angular_error"]["mean"])
+    ledger = json.loads((board / "study.json").read_text())
+    assert ledger["study"] == "tiny" and set(ledger["stages"]) == set(result.ran)
+    assert "rsobench study run tiny" in (board / "STUDY.md").read_text()
+
+
+def test_a_wiped_cache_reruns_nothing_and_a_deleted_record_reruns_its_stage_alone(tiny_board, tmp_path):
+    board, cache, _ = tiny_board
+    board = shutil.copytree(board, tmp_path / "board")
+    before = _files(board)
+    again = run_study(get_study("tiny"), _sitting(board, tmp_path / "empty-cache"))
+    assert again.ran == [] and _files(board) == before                      # nothing rerun, nothing rewritten
+    assert not (tmp_path / "empty-cache").exists()
+
+    gone = "records/iss-tiny-1.0.0/nominal/test/recovery/gk-tikhonov.json"
+    (board / gone).unlink()
+    lines: list[str] = []
+    third = run_study(get_study("tiny"), _sitting(board, tmp_path / "new-cache", lines))
+    assert third.ran == ["restore/iss-tiny-1.0.0/nominal/gk-tikhonov", "table/leaderboard", "report/study"]
+    after = _files(board)
+    others = [k for k in before if k.startswith("records/") and not k.startswith(gone[:-len(".json")])]
+    assert [k for k in others if after[k] != before[k]] == []               # no other record rewritten
+    assert any("not in the cache" in line for line in lines)                # the dataset, regenerated
+    card = json.loads((board / "datasets/iss-tiny-1.0.0.json").read_text())
+    remade = engine.dataset_card(tmp_path / "new-cache" / "data" / "iss-tiny-1.0.0")
+    assert remade["files_sha256"] == card["files_sha256"] and not any("warning" in line for line in lines)
+    assert remade["files_sha256"] == engine.dataset_card(cache / "data" / "iss-tiny-1.0.0")["files_sha256"]
+
+
+def test_until_starts_no_stage_it_cannot_finish(tmp_path, capsys):
+    code = main(["study", "run", "tiny", "--board", str(tmp_path / "board"), "--cache", str(tmp_path / "cache"),
+                 "--until", "1s", "--no-progress"])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "stopping before dataset/iss-tiny-1.0.0" in out and "left: 14" in out
+    assert not (tmp_path / "board").exists() and not (tmp_path / "cache").exists()
+
+
+def _toy(calls: list, interrupt: set) -> Study:
+    def stage(key: str) -> Stage:
+        def run(sitting):
+            calls.append(key)
+            if key in interrupt:
+                interrupt.discard(key)
+                raise KeyboardInterrupt
+            (sitting.board / f"{key}.txt").write_text(key)
+
+        return Stage(key, "evaluate", f"stage {key}", (f"{key}.txt",), run)
+
+    return Study("toy", "three stages", "unused", (0,), lambda sitting: [stage("a"), stage("b"), stage("c")])
+
+
+def test_ctrl_c_exits_130_keeps_finished_stages_and_the_next_run_finishes(tmp_path, monkeypatch, capsys):
+    calls: list[str] = []
+    monkeypatch.setitem(STUDIES, "toy", _toy(calls, {"b"}))
+    args = ["study", "run", "toy", "--board", str(tmp_path), "--cache", str(tmp_path / "cache")]
+    tmp_path.mkdir(exist_ok=True)
+    assert main(args) == 130
+    assert calls == ["a", "b"] and (tmp_path / "a.txt").is_file() and not (tmp_path / "b.txt").exists()
+    assert "interrupted during b" in capsys.readouterr().out
+    assert main(args) == 0
+    assert calls == ["a", "b", "b", "c"]                                    # a is not rerun
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["study", "plan", "nope"], "study = 'nope': one of tiny"),
+    (["study", "run", "tiny", "--until", "soon"], "--until = 'soon': a duration such as 2h30m"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, message, tmp_path, capsys):
+    assert main(argv + ["--board", str(tmp_path / "b"), "--cache", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "b").exists()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda text: text[:40], "not JSON"),
+    (lambda text: text.replace(json.loads(text)["dataset"]["spec_sha256"], "0" * 64), "spec_sha256"),
+])
+def test_a_corrupt_or_foreign_record_is_named_and_nothing_is_overwritten(tiny_board, tmp_path, capsys, damage,
+                                                                         message):
+    board = shutil.copytree(tiny_board[0], tmp_path / "board")
+    record = board / "records/iss-tiny-1.0.0/nominal/test/recovery/none.json"
+    record.write_text(damage(record.read_text()))
+    before = _files(board)
+    assert main(["study", "run", "tiny", "--board", str(board), "--cache", str(tmp_path / "cache")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert str(record) in err and message in err and len(err.splitlines()) == 1
+    assert _files(board) == before
+
+
+def test_parse_until():
+    assert parse_until("2h30m") == 9000 and parse_until("90m") == 5400 and parse_until("1.5h") == 5400
+    assert parse_until("45s") == 45 and parse_until(None) is None
+    for bad in ("", "h", "2x", "-1m"):
+        with pytest.raises(SpecError, match="--until"):
+            parse_until(bad)

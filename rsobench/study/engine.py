@@ -5,7 +5,8 @@ a model, restore a split, score a method, build the tables, write a report. Each
 names the files it leaves in the study's **board** folder (records with their per-image
 results, the small checkpoints later stages need, tables): a stage is *done* when all of
 them are there and pass their checks, never because a file in a cache exists. A table or
-report stage is also pending when the files it is built from changed since it ran. The
+report stage is also pending when the files it is built from changed since it ran (or, in
+a board written before the engine, when some of them are still to be made). The
 shipped studies' boards are committed, so a new machine, or a work tree laid anew, knows
 what is done from git alone.
 
@@ -174,11 +175,12 @@ class Sitting:
                           "render differently")
         return folder
 
-    def publish_record(self, result) -> None:
+    def publish_record(self, result, folder: str = "") -> None:
         """Copy an evaluation's record, its per-image results and examples from the cache's
-        results folder to the same place under ``<board>/records/``."""
-        relative = Path(result.record_path).relative_to(self.results)
-        target = self.board / "records" / relative
+        results folder (or its subfolder ``folder``) to the same place under
+        ``<board>/records/`` (``<board>/records/<folder>/``)."""
+        relative = Path(result.record_path).relative_to(self.results / folder)
+        target = self.board / "records" / folder / relative
         examples = Path(result.record_path).with_name(f"{result.record['method']['label']}.examples.npz")
         for source, name in ((result.samples_path, Path(result.samples_path).name),
                              (examples, examples.name), (result.record_path, target.name)):
@@ -330,6 +332,8 @@ def plan(study: Study, sitting: Sitting, stages: list[Stage] | None = None) -> l
             statuses[stage.key] = Status(stage, False, f"no {missing}")
         elif stage.inputs and entry and entry.get("inputs_sha256") != inputs_sha256(sitting.board, stage):
             statuses[stage.key] = Status(stage, False, "its inputs changed", seconds)
+        elif stage.inputs and not entry and not all((sitting.board / p).is_file() for p in stage.inputs):
+            statuses[stage.key] = Status(stage, False, "built before some of its inputs")   # a board of the runners
         else:
             statuses[stage.key] = Status(stage, True, "", seconds)
     for stage in reversed(stages):        # inputs of later stages only: done when those are

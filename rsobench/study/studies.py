@@ -8,7 +8,9 @@
 - ``demo``: the leaderboard's stages on a demo budget (1 U-Net epoch, 3 pose epochs, seed
   0; ``make demo``), in a board that is never committed;
 - ``transfer``: methods learnt on the station's nominal condition scored on every (object,
-  pass, condition) column, with in-domain references (``make transfer``).
+  pass, condition) column, with in-domain references (``make transfer``);
+- ``recipe``: the pose recipe's ablation on ``iss-small-1.0.0`` (:mod:`rsobench.study.recipe`),
+  every row with 3 seeds.
 
 Run one with ``rsobench study run NAME`` (:mod:`rsobench.study.engine`).
 """
@@ -17,7 +19,8 @@ from __future__ import annotations
 
 from ..errors import SpecError
 from .engine import Sitting, Stage, Study
-from .protocols import CLASSICAL, POSE_INPUTS, POSE_METHOD, UNETS
+from .protocols import CLASSICAL, POSE_INPUTS, UNETS
+from .recipe import ROWS, recipe_stage, write_recipe_table
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
                      restore_stage, table_stage, unet_checkpoint, unet_score_stage, unet_stage, unet_train_stage)
 
@@ -101,6 +104,26 @@ def transfer_stages(seeds: tuple[int, ...], in_domain: tuple = IN_DOMAIN) -> lis
                report_stage(inputs, lambda sitting: f"rsobench study run {sitting.study.name}")])
 
 
+def recipe_stages(seeds: tuple[int, ...], rows=ROWS, spec_name: str = LEADERBOARD_SPEC) -> list[Stage]:
+    """Every row of the pose recipe (``rows``: name, what it varies, settings) per seed,
+    ``nearest-train`` on the same input (the reference line), the recipe table and the
+    report."""
+    spec = _spec(spec_name)
+    runs = [recipe_stage(spec, name, params, seed) for name, _, params in rows for seed in seeds]
+    nearest = control_stage(spec, "nearest-train")
+    inputs = record_inputs(runs + [nearest])
+    names = [name for name, _, _ in rows]
+    stem = f"{spec.dataset_id}-{spec.conditions[0].name}-test-pose-recipe"
+
+    def table(sitting: Sitting) -> None:
+        sitting.echo(write_recipe_table(sitting.board, spec, names, sitting.seeds, nearest.outputs[0]))
+
+    return [dataset_stage(spec, needed_by=tuple(s.key for s in runs + [nearest])), *runs, nearest,
+            Stage("table/recipe", "table", f"the recipe table of {spec.dataset_id}", (f"{stem}.md", f"{stem}.csv"),
+                  table, inputs=inputs),
+            report_stage(inputs, lambda sitting: f"rsobench study run {sitting.study.name}")]
+
+
 def _tiny(sitting: Sitting) -> list[Stage]:
     spec = _spec("iss-tiny")
     return leaderboard_stages(spec, sitting.seeds, unet_epochs=1, pose_epochs=1, variants=("none", "unet"),
@@ -119,6 +142,10 @@ def _transfer(sitting: Sitting) -> list[Stage]:
     return transfer_stages(sitting.seeds)
 
 
+def _recipe(sitting: Sitting) -> list[Stage]:
+    return recipe_stages(sitting.seeds)
+
+
 STUDIES = {
     "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
                           "recipe on none and on the U-Net's output with nearest-train, random, the tables "
@@ -134,6 +161,9 @@ STUDIES = {
                                   "station, the high pass and the SL-16 rocket body, with in-domain U-Nets "
                                   "retrained in the poor-seeing and twilight columns (3 seeds)", "leaderboard/transfer",
                       (0, 1, 2), _transfer),
+    "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
+                              f"it, on {LEADERBOARD_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
+                    (0, 1, 2), _recipe),
 }
 
 

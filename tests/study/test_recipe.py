@@ -1,19 +1,21 @@
-"""The pose recipe's table (benchmarks/pose_recipe.py): rows aggregate their seeds."""
+"""The pose recipe (rsobench.study.recipe): rows aggregate their seeds; a row trains, is
+scored on val and test under its own folder, and the table is built from the board."""
 
-import importlib.util
+import json
+import shutil
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from conftest import REPO
+from rsobench.dataset.spec import find_spec, load_spec
+from rsobench.study import recipe
+from rsobench.study.engine import Sitting, Study, run_study
+from rsobench.study.studies import recipe_stages
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("pose_recipe", REPO / "benchmarks" / "pose_recipe.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return recipe
 
 
 def test_recipe_rows_are_the_mean_and_std_over_their_seeds():
@@ -74,3 +76,23 @@ def test_paired_difference_to_the_reference_row_is_the_mean_over_images_and_seed
     assert paired.loc["no-shift", "high"] < 0
     assert paired.loc["lookahead", "low"] < paired.loc["lookahead", "difference"] < paired.loc["lookahead", "high"]
     assert script.compared_with("preset-no-shift", 50) == "preset" and script.compared_with("epochs-20", 20) == "preset"
+
+
+def test_a_recipe_study_trains_its_rows_in_their_own_folders_and_tables_them(tiny_dataset, tmp_path):
+    rows = [("preset", "the preset", {"epochs": 1}), ("no-shift", "no shift", {"epochs": 1, "jitter_px": 0})]
+    study = Study("recipe-test", "two rows", "unused", (0,), lambda sitting: recipe_stages((0,), rows, "iss-tiny"))
+    cache = tmp_path / "cache"
+    shutil.copytree(tiny_dataset, cache / "data" / tiny_dataset.name)
+    sitting = Sitting(study, tmp_path / "board", cache, (0,), "cpu", progress=False, echo=lambda _: None)
+    result = run_study(study, sitting)
+    assert len(result.ran) == 6          # the dataset card, two rows, nearest-train, the table, the report
+    for row in ("preset", "no-shift"):
+        for split in ("val", "test"):
+            assert list((tmp_path / "board" / "records" / row / "iss-tiny-1.0.0" / "nominal" / split).rglob("*.json"))
+    table = pd.read_csv(tmp_path / "board" / "iss-tiny-1.0.0-nominal-test-pose-recipe.csv")
+    assert list(table.row) == ["preset", "no-shift", "nearest-train"]
+    runs = recipe.recipe_runs(tmp_path / "board", load_spec(find_spec("iss-tiny")), ["preset", "no-shift"], (0,))
+    record = json.loads(next((tmp_path / "board" / "records" / "no-shift").rglob("test/pose/none/*.json")).read_text())
+    assert runs.set_index("row").loc["no-shift", "mean"] == record["metrics"]["angular_error"]["mean"]
+    assert table.set_index("row").loc["no-shift", "mean"] == pytest.approx(record["metrics"]["angular_error"]["mean"])
+    assert table.set_index("row").loc["no-shift", "against"] == "preset"

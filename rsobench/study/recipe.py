@@ -1,40 +1,34 @@
-"""The CPU pose recipe, found by measurement: an ablation of ``resnet18-svd`` around its preset.
-
-Usage: python benchmarks/pose_recipe.py [--dataset data/iss-small-1.0.0] [--recovery none]
-       [--rows NAME ...] [--seeds 0 1 2] [--results results-recipe] [--checkpoints checkpoints-recipe]
-       [--out leaderboard] [--list]
+"""The CPU pose recipe, found by measurement: an ablation of ``resnet18-svd`` around its
+preset, run as the ``recipe`` study (:mod:`rsobench.study.studies`).
 
 Each row of :data:`ROWS` is a set of settings over the ``cpu`` preset of
 ``baselines/resnet18-svd.toml`` (the row ``preset`` is the preset itself); each is trained
-once per seed on the train split of ``--recovery``'s output, selected on val and scored on
-the test split. A run that is already trained and scored is reused, and a run killed half
-way resumes from its last epoch, so the same command continues an interrupted ablation.
-The runs live in their own ``--results`` and ``--checkpoints`` folders, one subfolder per
-row (a row that changes only the epochs would otherwise resume the preset's run):
-ablation rows never enter the main leaderboard. The script writes
-``<out>/<dataset_id>-<condition>-test-pose-recipe.{md,csv}``: per row the settings that
-differ from the preset, epochs, samples seen, minutes of training per model, and over the
-seeds the mean and std of the test mean angular error, the mean of the medians and of the
-share within 30 degrees, with ``nearest-train``'s figures on the same images as the
-reference line.
+once per seed on the train split of a recovery variant's output, selected on val and scored
+on val and test (:func:`recipe_stage`). A row's runs and records live in their own folder
+(``records/<row>/`` in the board, ``<row>/`` in the cache; a row that changes only the
+epochs would otherwise share the preset's run): ablation rows never enter the main
+leaderboard. :func:`write_recipe_table` writes
+``<board>/<dataset_id>-<condition>-test-pose-recipe.{md,csv}`` from the board's records: per
+row the settings that differ from the preset, epochs, samples seen, minutes of training per
+model, and over the seeds the mean and std of the test mean angular error, the mean of the
+medians and of the share within 30 degrees, the paired difference to the row it is compared
+with, and ``nearest-train``'s figures on the same images as the reference line.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
-import time
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from rsobench.bench.compare import error_matrix, paired_difference, shared_images
-from rsobench.bench.evaluate import evaluate
-from rsobench.dataset.layout import load_manifest
-from rsobench.files import atomic_write
-from rsobench.learn.train import run_label, train, train_settings
+from ..bench.compare import error_matrix, paired_difference, shared_images
+from ..bench.records import load_record, record_path
+from ..files import atomic_write
+from .engine import Sitting, Stage
+from .stages import RECORDS, first_condition, record_files, split_size
 
 # (row name, what it varies, settings over the cpu preset). Every row but ``preset`` and
 # those whose settings name their ``epochs`` trains for ABLATION_EPOCHS (half the preset's
@@ -81,33 +75,6 @@ def row_settings(name: str, params: dict) -> tuple[dict, int | None, int | None,
     at_test = {k: params.pop(k) for k in EVALUATION_PARAMS if k in params}
     budget = None if name == "preset" or (at_test and not params) else ABLATION_EPOCHS
     return params, params.pop("epochs", budget), params.pop("batch_size", None), at_test
-
-
-def run_row(name: str, params: dict, seed: int, args) -> dict:
-    """Train (or resume) one row and seed, score it on val and test; one line of the
-    table's runs. A row that changes only how the method predicts scores the preset's runs."""
-    params, epochs, batch_size, at_test = row_settings(name, params)
-    settings = train_settings(METHOD, params, epochs, batch_size, seed)
-    t0 = time.perf_counter()
-    trained_as = "preset" if at_test and not params else name
-    results, checkpoints = Path(args.results) / name, Path(args.checkpoints) / trained_as      # a row's own runs
-    result = train(METHOD, args.dataset, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
-                   recovery=args.recovery, out=checkpoints, results=Path(args.results) / trained_as, progress=False)
-    scored = {split: evaluate(METHOD, args.dataset, split=split, recovery=args.recovery, out=results,
-                              params={"checkpoint": str(result.best), **at_test}, progress=False)
-              for split in ("val", "test")}
-    evaluated = scored["test"]
-    record = evaluated.record
-    error, budget = record["metrics"]["angular_error"], record["checkpoint"]["budget"]
-    line = {"row": name, "seed": seed, "label": run_label(METHOD, settings), "epochs": budget["epochs"],
-            "best_epoch": result.best_epoch, "samples_seen": budget["samples_seen"],
-            "train_minutes": budget["train_seconds"] / 60, "mean": error["mean"], "median": error["median"],
-            "acc_30deg": error["acc_30deg"], "val_mean": scored["val"].record["metrics"]["angular_error"]["mean"],
-            "record": str(evaluated.record_path)}
-    print(f"{name} seed {seed}: test mean {error['mean']:.3f} rad, median {error['median']:.3f}, within 30 deg "
-          f"{100 * error['acc_30deg']:.0f}%; {budget['epochs']} epochs (best {result.best_epoch}), "
-          f"{budget['train_seconds'] / 60:.1f} min of training ({time.perf_counter() - t0:.0f} s now)", flush=True)
-    return line
 
 
 def compared_with(name: str, epochs: int) -> str | None:
@@ -188,51 +155,86 @@ def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--dataset", default="data/iss-small-1.0.0")
-    parser.add_argument("--recovery", default="none")
-    parser.add_argument("--rows", nargs="*", default=None, help="rows to run (default: all)")
-    parser.add_argument("--seeds", nargs="*", type=int, default=list(DEFAULT_SEEDS))
-    parser.add_argument("--results", default="results-recipe")
-    parser.add_argument("--checkpoints", default="checkpoints-recipe")
-    parser.add_argument("--out", default="leaderboard")
-    parser.add_argument("--list", action="store_true", help="print the rows and exit")
-    args = parser.parse_args()
-    names = [name for name, _, _ in ROWS]
-    if args.list:
-        for name, what, params in ROWS:
-            print(f"{name:20s} {what}: {params}")
-        return
-    unknown = sorted(set(args.rows or []) - set(names))
-    if unknown:
-        parser.error(f"--rows {' '.join(unknown)}: not rows of the recipe ({', '.join(names)})")
-    chosen = [row for row in ROWS if args.rows is None or row[0] in args.rows]
-    runs_path = Path(args.results) / "pose-recipe-runs.csv"
-    runs = pd.read_csv(runs_path) if runs_path.is_file() else pd.DataFrame()
-    for name, _, params in chosen:
-        for seed in args.seeds:
-            line = run_row(name, params, seed, args)
-            keep = runs[~((runs.row == name) & (runs.seed == seed))] if len(runs) else runs
-            runs = pd.concat([keep, pd.DataFrame([line])], ignore_index=True)
-            runs_path.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write(runs_path, lambda tmp: runs.to_csv(tmp, index=False))
-    manifest = load_manifest(args.dataset)
-    condition = next(iter(manifest["conditions"]))
-    nearest = evaluate("nearest-train", args.dataset, recovery=args.recovery, out=Path(args.results) / "preset",
-                       progress=False).record["metrics"]["angular_error"]
+def _row_files(spec, condition: str, row: str, label: str, split: str) -> tuple[str, str]:
+    path = record_path(f"{RECORDS}/{row}", spec.dataset_id, condition, split, "pose", label, "none")
+    return path.as_posix(), path.with_suffix(".parquet").as_posix()
+
+
+def recipe_stage(spec, row: str, row_params: dict, seed: int, recovery: str = "none") -> Stage:
+    """Train (or resume) one row and seed in the cache, score it on val and test, and keep
+    both records under ``records/<row>/`` in the board. A row that changes only how the
+    method predicts scores the preset's runs (trained again where the cache lost them)."""
+    from ..bench.evaluate import evaluate
+    from ..learn.train import run_label, train, train_settings
+
+    params, epochs, batch_size, at_test = row_settings(row, row_params)
+    settings = train_settings(METHOD, params, epochs, batch_size, seed)
+    trained_as = "preset" if at_test and not params else row
+    condition = first_condition(spec)
+    from ..methods.store import method_label
+
+    label = method_label(METHOD, {"preset": settings.preset, **_changed(settings), **at_test})
+    outputs = tuple(f for split in ("val", "test") for f in _row_files(spec, condition, row, label, split))
+
+    def run(sitting: Sitting) -> None:
+        folder = sitting.dataset(spec)
+        result = train(METHOD, folder, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
+                       recovery=recovery, out=sitting.checkpoints / trained_as,
+                       results=sitting.results / trained_as, device=sitting.device, progress=sitting.progress)
+        for split in ("val", "test"):
+            scored = evaluate(METHOD, folder, split=split, recovery=recovery, out=sitting.results / row,
+                              params={"checkpoint": str(result.best), **at_test}, progress=sitting.progress)
+            sitting.publish_record(scored, row)
+
+    expect = {"spec_sha256": spec.sha256(), "method": METHOD, "preset": settings.preset}
+    return Stage(f"train/{spec.dataset_id}/{condition}/recipe/{row}/seed{seed}", "train",
+                 f"recipe row {row}, seed {seed} ({settings.epochs} epochs)", outputs, run,
+                 settings.epochs * split_size(spec, "train"), "samples", f"train:{METHOD}",
+                 {o: expect for o in outputs}, needed_by=())
+
+
+def _changed(settings) -> dict:
+    from ..learn.train import changed_settings
+
+    return changed_settings(METHOD, asdict(settings))
+
+
+def recipe_runs(board: Path, spec, rows: list[str], seeds: tuple[int, ...]) -> pd.DataFrame:
+    """One line per (row, seed) whose test record is in the board: its budget and scores."""
+    condition = first_condition(spec)
+    lines = []
+    for row in rows:
+        for path in sorted((board / RECORDS / row / spec.dataset_id / condition / "test" / "pose" / "none")
+                           .glob("*.json")):
+            record = load_record(path)
+            training = record["checkpoint"]
+            if training["settings"]["seed"] not in seeds:
+                continue
+            val = load_record(Path(str(path).replace("/test/pose/", "/val/pose/")))
+            error, budget = record["metrics"]["angular_error"], training["budget"]
+            lines.append({"row": row, "seed": training["settings"]["seed"], "label": record["method"]["label"],
+                          "epochs": budget["epochs"], "best_epoch": training["best_epoch"],
+                          "samples_seen": budget["samples_seen"], "train_minutes": budget["train_seconds"] / 60,
+                          "mean": error["mean"], "median": error["median"], "acc_30deg": error["acc_30deg"],
+                          "val_mean": val["metrics"]["angular_error"]["mean"], "record": str(path)})
+    return pd.DataFrame(lines)
+
+
+def write_recipe_table(board: Path, spec, rows: list[str], seeds: tuple[int, ...], nearest: str) -> str:
+    """``<board>/<dataset_id>-<condition>-test-pose-recipe.{md,csv}`` from the board's
+    records (``nearest``: the board path of ``nearest-train``'s record on the same input)."""
+    from ..learn.train import train_settings
+
+    condition = first_condition(spec)
+    runs = recipe_runs(board, spec, rows, seeds)
+    error = load_record(board / nearest)["metrics"]["angular_error"]
     reference = {"row": "nearest-train", "varies": "template matching (no learning)", "settings": "-",
-                 "mean": nearest["mean"], "median": nearest["median"], "acc_30deg": nearest["acc_30deg"]}
+                 "mean": error["mean"], "median": error["median"], "acc_30deg": error["acc_30deg"]}
     table = recipe_table(runs, reference, paired_to_reference(runs))
-    stem = Path(args.out) / f"{manifest['dataset_id']}-{condition}-test-pose-recipe"
+    stem = board / f"{spec.dataset_id}-{condition}-test-pose-recipe"
     preset = {k: v for k, v in asdict(train_settings(METHOD)).items() if k not in ("preset", "seed", "weights_file")}
-    markdown = recipe_markdown(table, f"Pose recipe: {METHOD} on {manifest['dataset_id']} ({condition}, test), "
-                                      f"after {args.recovery}", preset)
-    Path(args.out).mkdir(parents=True, exist_ok=True)
+    markdown = recipe_markdown(table, f"Pose recipe: {METHOD} on {spec.dataset_id} ({condition}, test), after none",
+                               preset)
     atomic_write(stem.with_name(stem.name + ".md"), lambda tmp: tmp.write_text(markdown))
     atomic_write(stem.with_name(stem.name + ".csv"), lambda tmp: table.to_csv(tmp, index=False))
-    print(markdown)
-
-
-if __name__ == "__main__":
-    main()
+    return markdown

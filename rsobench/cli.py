@@ -235,10 +235,11 @@ def _leaderboard(args) -> int:
 def _reproduce(args) -> int:
     from .study.reproduce import PROTOCOL_NAMES, reproduce
 
+    from .study.engine import parse_until
+
     protocols = PROTOCOL_NAMES if args.protocol == "both" else (args.protocol,)
-    reproduce(protocols, seeds=args.seeds, device=args.device, data=args.data, results=args.results,
-              checkpoints=args.checkpoints, out=args.out, grid=args.grid, plan_only=args.plan,
-              progress=not args.no_progress)
+    reproduce(protocols, seeds=args.seeds, device=args.device, cache=args.cache, out=args.out, grid=args.grid,
+              plan_only=args.plan, progress=not args.no_progress, until=parse_until(args.until))
     return 0
 
 
@@ -507,18 +508,20 @@ def build_parser() -> argparse.ArgumentParser:
                                     "iss-paper: grouped), score every recovery row, train and score the pose recipe "
                                     "on each recovery variant and the clean oracle for every seed, nearest-train, "
                                     "the representation ablation and a learning curve, then write the tables and "
-                                    "REPORT.md (which of the paper's claims survive). Prints its plan first; the "
-                                    "same command resumes after Ctrl-C (see docs/reproduce.md).")
+                                    "REPORT.md (which of the paper's claims survive). Prints its plan first; a "
+                                    "study of the stage engine: the same command resumes from the board's records "
+                                    "after Ctrl-C, --until or on a new machine (see docs/reproduce.md).")
     rp.add_argument("--protocol", default="both", choices=["paper", "rsobench", "both"],
                     help="paper: random split, GK(3), true noise; rsobench: grouped split, estimated noise")
     rp.add_argument("--seeds", type=int, default=3, help="seeds 0 .. N-1 of every learned pose row")
     rp.add_argument("--device", default="auto", help="auto, cpu or cuda (cuda also runs the paper's U-Net preset)")
     rp.add_argument("--grid", type=int, default=24, help="Euler steps per axis (the paper's 24; 12: the quick path)")
-    rp.add_argument("--data", default="data", help="parent folder of the datasets")
-    rp.add_argument("--results", default="results-paper", help="records, the restored-image store and the ledger")
-    rp.add_argument("--checkpoints", default="checkpoints-paper", help="training runs")
-    rp.add_argument("--out", default=None, help="tables, figures and REPORT.md (default: leaderboard/paper, or "
-                                                "leaderboard/paper-grid<N> on a reduced grid)")
+    rp.add_argument("--cache", default=None, help="datasets, restored images and training runs (default: "
+                                                  "$RSOBENCH_CACHE, else ~/.cache/rsobench)")
+    rp.add_argument("--out", default=None, help="the board: records, tables, figures and REPORT.md (default: "
+                                                "leaderboard/paper, or leaderboard/paper-grid<N> on a reduced grid)")
+    rp.add_argument("--until", default=None, metavar="DURATION",
+                    help="stop at a stage boundary before this much time has passed (2h30m, 90m, 45s)")
     rp.add_argument("--plan", action="store_true", help="print the plan (stages, done, estimates) and stop")
     rp.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     rp.set_defaults(run=_reproduce)

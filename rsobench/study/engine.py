@@ -76,7 +76,8 @@ class Stage:
         Files, relative to the board, that ``run`` leaves there: the stage is done when all
         are present and valid.
     run : callable
-        ``run(sitting)``: does the work and writes ``outputs`` into ``sitting.board``.
+        ``run(sitting)``: does the work and writes ``outputs`` into ``sitting.board``; it may
+        return a dict of facts about the run (a training's epochs), kept in the ledger.
     units, unit, rate : int, str, str
         Its size (``units`` of ``unit``), and the rate its estimate uses (seconds per unit,
         measured on finished stages of that rate, else :data:`RATES`).
@@ -169,10 +170,9 @@ class Sitting:
         if card.is_file():
             expected, made = json.loads(card.read_text()), dataset_card(folder)
             if made["files_sha256"] != expected["files_sha256"]:
-                differ = sorted(k for k, v in made["files"].items() if expected["files"].get(k) != v)
-                self.echo(f"    warning: the regenerated {spec.dataset_id} differs from the board's card in "
-                          f"{len(differ)} of {len(made['files'])} files (first: {differ[:3]}); another CPU may "
-                          "render differently")
+                self.echo(f"    warning: the regenerated {spec.dataset_id} differs from the board's card (files "
+                          f"sha256 {made['files_sha256'][:12]}, the card's {expected['files_sha256'][:12]}): another "
+                          "CPU may render differently")
         return folder
 
     def publish_record(self, result, folder: str = "") -> None:
@@ -195,12 +195,13 @@ class Sitting:
 
 
 def dataset_card(folder: Path) -> dict:
-    """What the board keeps of a dataset: its id, spec hash, split counts and the sha256 of
-    every file (from its manifest)."""
+    """What the board keeps of a dataset: its id, spec hash, split counts and facts
+    (``splits``: duplicates, leakage) and the sha256 of every file's hash (from its
+    manifest)."""
     manifest = json.loads((folder / "manifest.json").read_text())
     files = {k: (v["sha256"] if isinstance(v, dict) else v) for k, v in manifest["files"].items()}
     return {"dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"],
-            "counts": manifest["counts"], "files_sha256": canonical_sha256(files), "files": files}
+            "counts": manifest["counts"], "splits": manifest.get("splits"), "files_sha256": canonical_sha256(files)}
 
 
 def cache_folder(cache: str | Path | None = None) -> Path:
@@ -238,9 +239,9 @@ class Ledger:
                 raise SpecError(str(self.path), data.get("study"), f"the ledger of study {study!r}: this board is "
                                                                    "another study's; choose another --board")
 
-    def finish(self, stage: Stage, seconds: float, inputs_sha256: str | None) -> None:
+    def finish(self, stage: Stage, seconds: float, inputs_sha256: str | None, facts: dict | None = None) -> None:
         self.entries[stage.key] = {"kind": stage.kind, "rate": stage.rate, "units": stage.units,
-                                   "seconds": round(seconds, 3), "inputs_sha256": inputs_sha256,
+                                   "seconds": round(seconds, 3), "inputs_sha256": inputs_sha256, "facts": facts or {},
                                    "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
         write_json(self.path, {"study": self.study, "stages": dict(sorted(self.entries.items()))})
 
@@ -408,10 +409,14 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
         todo = [s.stage for s in statuses if not s.done]
         if not todo:
             break
-        again = [s.key for s in todo if s.key in result.ran]
+        again = [s.key for s in todo if s.key in result.ran and not s.inputs]
         if again:
             raise RuntimeError(f"study {study.name}: stage {again[0]} ran but is pending again")
         for i, stage in enumerate(todo, 1):
+            if stage.inputs and i > 1:        # a table or report: first the stages the finished ones made possible
+                known = {s.key for s in todo}
+                if any(not s.done and s.stage.key not in known for s in plan(study, sitting)):
+                    break
             expected = estimate(stage, ledger)
             left = sum(estimate(s, ledger) for s in todo[i - 1:])
             if deadline is not None and time.perf_counter() + expected > deadline:
@@ -427,7 +432,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                          f"~{duration(left)} left)")
             t0 = time.perf_counter()
             try:
-                stage.run(sitting)
+                facts = stage.run(sitting)
             except KeyboardInterrupt:
                 sitting.echo(f"interrupted during {stage.key}: {len(result.ran)} stages finished in this sitting "
                              "are kept; run the same command again to finish it")
@@ -437,7 +442,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
             if missing:
                 raise DatasetError(f"study {study.name}: stage {stage.key} finished without writing "
                                    f"{sitting.board / missing[0]}")
-            ledger.finish(stage, seconds, inputs_sha256(sitting.board, stage))
+            ledger.finish(stage, seconds, inputs_sha256(sitting.board, stage), facts if isinstance(facts, dict) else None)
             result.ran.append(stage.key)
             sitting.echo(f"    done in {duration(seconds)}")
         statuses = plan(study, sitting)       # stages the finished ones made possible

@@ -352,10 +352,15 @@ def claim_psnr(protocols: dict) -> Claim:
 
 def leakage(folder: Path) -> float:
     """Share of the test samples whose rotation also occurs in train: the manifest's
-    figure, counted on the splits by :func:`rsobench.sim.orientations.split_leakage`."""
+    figure, counted on the splits by :func:`rsobench.sim.orientations.split_leakage`
+    (``folder``: a dataset, or a study board's card of it, which keeps the manifest's
+    ``splits``)."""
+    import json
+
     from ..dataset.layout import load_manifest
 
-    return float(load_manifest(folder)["splits"]["test_samples_with_rotation_in_train"])
+    splits = json.loads(folder.read_text())["splits"] if folder.is_file() else load_manifest(folder)["splits"]
+    return float(splits["test_samples_with_rotation_in_train"])
 
 
 def claim_leakage_pose(protocols: dict) -> Claim:
@@ -548,7 +553,7 @@ def training_budgets(ledger: dict) -> list[str]:
     for key, entry in ledger.items():
         if entry["kind"] != "train":
             continue
-        model = key.split("/")[2] + (" (learning curve)" if "train_samples=" in key else "")
+        model = entry["outputs"]["model"]
         row = (entry["protocol"], model, entry["units"], entry["outputs"]["epochs"])
         counts[row] = counts.get(row, 0) + 1
     body = [[protocol, model, f"{samples:,}", str(epochs), str(n)]

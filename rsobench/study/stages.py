@@ -38,6 +38,22 @@ def first_condition(spec) -> str:
     return spec.conditions[0].name
 
 
+def budget_epochs(samples: int, train_images: int) -> int:
+    """Epochs (at least 1) of a training budget of ``samples`` on ``train_images``."""
+    return max(1, math.ceil(samples / max(train_images, 1)))
+
+
+def _epochs(sitting: Sitting, folder: Path, epochs: int | None, samples: int | None, train_samples: int = 0):
+    """A stage's epochs: as given, or those of a budget of ``samples`` on the dataset's
+    actual train split (or its nested subset of ``train_samples``)."""
+    if samples is None:
+        return epochs
+    import json
+
+    counts = json.loads((folder / "manifest.json").read_text())["counts"]
+    return budget_epochs(samples, train_samples or counts["train"])
+
+
 def record_files(spec, condition: str, task: str, label: str, recovery_label: str | None = None,
                  split: str = "test") -> tuple[str, str]:
     """A record and its per-image results, relative to the board."""
@@ -72,7 +88,7 @@ def dataset_stage(spec, needed_by: tuple[str, ...]) -> Stage:
 
     def run(sitting: Sitting) -> None:
         folder = sitting.dataset(spec)
-        write_json(sitting.board / card, {k: v for k, v in dataset_card(folder).items() if k != "files"})
+        write_json(sitting.board / card, dataset_card(folder))
 
     return Stage(f"dataset/{spec.dataset_id}", "dataset", f"dataset {spec.dataset_id}", (card,), run,
                  frames(spec), "frames", "render", needed_by=needed_by)
@@ -96,50 +112,68 @@ def restore_stage(spec, method: str, params: dict | None = None, condition: str 
                  f"restore:{method}", _expect([(spec, files)], method))
 
 
-def unet_checkpoint(spec, method: str, seed: int, epochs: int | None, condition: str) -> str:
+def unet_checkpoint(spec, method: str, seed: int, epochs: int | None, condition: str,
+                    params: dict | None = None) -> str:
     """Where a U-Net train stage leaves its ``best.pt`` in the board."""
     from ..learn.train import run_label, train_settings
 
-    label = run_label(method, train_settings(method, None, epochs, None, seed))
+    label = run_label(method, train_settings(method, params, epochs, None, seed))
     return f"checkpoints/{spec.dataset_id}/{condition}/{label}/best.pt"
 
 
 def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by: tuple[str, ...],
-                     condition: str | None = None, noise: str = "estimated", upstream: dict | None = None) -> Stage:
+                     condition: str | None = None, noise: str = "estimated", upstream: dict | None = None,
+                     samples: int | None = None, params: dict | None = None) -> Stage:
     """Train a U-Net (``unet``, or ``gk-unet`` on GK-Tikhonov restorations with the
     parameters ``upstream``) and keep its ``best.pt`` and ``log.csv`` in the board: the
-    stages that restore with it (its scores, the pose models on its output) need it."""
+    stages that restore with it (its scores, the pose models on its output) need it. With
+    ``samples`` it trains for that budget (epochs from the actual train split)."""
     from ..learn.train import train, train_settings
 
     condition = condition or first_condition(spec)
-    checkpoint = unet_checkpoint(spec, method, seed, epochs, condition)
-    settings = train_settings(method, None, epochs, None, seed)
+    if samples is not None:
+        epochs = budget_epochs(samples, split_size(spec, "train"))
+    checkpoint = unet_checkpoint(spec, method, seed, epochs, condition, params)
+    settings = train_settings(method, params, epochs, None, seed)
 
-    def run(sitting: Sitting) -> None:
-        result = train(method, sitting.dataset(spec), condition=condition, epochs=epochs, seed=seed,
-                       out=sitting.checkpoints, results=sitting.results, device=sitting.device,
-                       progress=sitting.progress, recovery_params=upstream, noise=noise)
+    def run(sitting: Sitting) -> dict:
+        folder = sitting.dataset(spec)
+        result = train(method, folder, condition=condition, params=params, seed=seed,
+                       epochs=_epochs(sitting, folder, epochs, samples), out=sitting.checkpoints,
+                       results=sitting.results, device=sitting.device, progress=sitting.progress,
+                       recovery_params=upstream, noise=noise)
         sitting.publish_file(result.log, str(Path(checkpoint).with_name("log.csv")))
         sitting.publish_file(result.best, checkpoint)
+        return {"epochs": result.epochs, "model": method}
 
     what = f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs)"
-    return Stage(f"train/{spec.dataset_id}/{condition}/{method}/seed{seed}", "train", what,
+    return Stage(f"train/{spec.dataset_id}/{condition}/{Path(checkpoint).parent.name}", "train", what,
                  (checkpoint, str(Path(checkpoint).with_name("log.csv"))), run,
                  settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
                  _expect([(spec, (checkpoint,))], method, settings.preset), needed_by=needed_by)
 
 
+def trained_label(method: str, params: dict | None, seed: int, noise: str = "estimated") -> str:
+    """The record label of a learned method's run (as ``rsobench evaluate`` writes it)."""
+    from dataclasses import asdict
+
+    from ..learn.train import changed_settings, train_settings
+
+    settings = train_settings(method, params, None, None, seed)
+    return method_label(method, {"preset": settings.preset, **changed_settings(method, asdict(settings))}, noise)
+
+
 def unet_score_stage(spec, method: str, checkpoint: str, home_spec=None, home_condition: str | None = None,
-                     condition: str | None = None, noise: str = "estimated", seed: int = 0) -> Stage:
+                     condition: str | None = None, noise: str = "estimated", seed: int = 0,
+                     params: dict | None = None) -> Stage:
     """A trained U-Net (its ``checkpoint`` in the board) scored on a test split, in its own
     domain or (``home_spec``, ``home_condition``) as a transfer result."""
     from ..bench.evaluate import evaluate
-    from ..learn.train import run_label, train_settings
 
     condition = condition or first_condition(spec)
     home_spec, home_condition = home_spec or spec, home_condition or condition
-    label = record_label(run_label(method, train_settings(method, None, None, None, seed)),
-                         trained_in(spec, condition, home_spec, home_condition))
+    label = record_label(trained_label(method, params, seed, noise), trained_in(spec, condition, home_spec,
+                                                                                 home_condition))
 
     def run(sitting: Sitting) -> None:
         sitting.publish_record(evaluate(method, sitting.dataset(spec), condition=condition,
@@ -149,7 +183,7 @@ def unet_score_stage(spec, method: str, checkpoint: str, home_spec=None, home_co
     files = record_files(spec, condition, "recovery", label)
     return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore", f"{label} on {spec.dataset_id}/{condition} "
                  "test", files, run, split_size(spec, "test"), "images", f"restore:{method}",
-                 _expect([(spec, files)], method, "cpu"))
+                 _expect([(spec, files)], method, (params or {}).get("preset", "cpu")))
 
 
 def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None = None,
@@ -163,7 +197,7 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
 
     condition = condition or first_condition(spec)
     settings = train_settings(method, None, epochs, None, seed)
-    label = run_label(method, settings)
+    label = trained_label(method, None, seed, noise)
     files = [(t, record_files(t, c, "recovery", record_label(label, trained_in(t, c, spec, condition))))
              for t, c in targets]
     outputs = tuple(f for _, pair in files for f in pair)
@@ -178,7 +212,7 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
                                             progress=sitting.progress, noise=noise))
 
     where = f"{targets[0][0].dataset_id}/{targets[0][1]}" if len(targets) == 1 else f"{len(targets)} columns"
-    return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{label}", "train",
+    return Stage(f"train/{spec.dataset_id}/{condition}/{run_label(method, settings)}", "train",
                  f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs), "
                  f"scored on {where}", outputs, run, settings.epochs * split_size(spec, "train"), "samples",
                  f"train:{method}", _expect(files, method, settings.preset))
@@ -186,15 +220,21 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
 
 def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int | None,
                condition: str | None = None, noise: str = "estimated", params: dict | None = None,
-               method: str = "resnet18-svd", score_on: tuple = (), key_suffix: str = "") -> Stage:
+               method: str = "resnet18-svd", score_on: tuple = (), samples: int | None = None,
+               model: str | None = None) -> Stage:
     """Train a pose model on a recovery variant's output (``variant``, ``variant_params``; a
     U-Net's checkpoint as a board path) and score it on the test split, in its own domain
     and on each (spec, condition) of ``score_on`` (transfer results). Its checkpoint stays in
-    the cache: the stage's outputs are its records."""
+    the cache: the stage's outputs are its records. With ``samples`` it trains for that
+    budget (epochs from the actual train split, or its ``train_samples`` subset); ``model``
+    names it in the ledger's facts (default: the method)."""
     from ..bench.evaluate import evaluate
     from ..learn.train import run_label, train, train_settings
 
     condition = condition or first_condition(spec)
+    subset = int((params or {}).get("train_samples", 0))
+    if samples is not None:
+        epochs = budget_epochs(samples, subset or split_size(spec, "train"))
     settings = train_settings(method, params, epochs, None, seed)
     label = run_label(method, settings)
     rlabel = recovery_label(variant, variant_params, noise)
@@ -206,18 +246,21 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
     def resolved(sitting: Sitting) -> dict:
         return {k: str(sitting.board / v) if k == "checkpoint" else v for k, v in variant_params.items()}
 
-    def run(sitting: Sitting) -> None:
+    def run(sitting: Sitting) -> dict:
         inputs = resolved(sitting)
-        result = train(method, sitting.dataset(spec), condition=condition, params=params, epochs=epochs, seed=seed,
-                       recovery=variant, recovery_params=inputs, out=sitting.checkpoints, results=sitting.results,
+        folder = sitting.dataset(spec)
+        result = train(method, folder, condition=condition, params=params, seed=seed,
+                       epochs=_epochs(sitting, folder, epochs, samples, subset), recovery=variant,
+                       recovery_params=inputs, out=sitting.checkpoints, results=sitting.results,
                        device=sitting.device, progress=sitting.progress, noise=noise)
         for target, target_condition in targets:
             sitting.publish_record(evaluate(method, sitting.dataset(target), condition=target_condition,
                                             recovery=variant, recovery_params=inputs if target is spec else {},
                                             params={"checkpoint": str(result.best), "device": sitting.device},
                                             out=sitting.results, progress=sitting.progress, noise=noise))
+        return {"epochs": result.epochs, "model": model or method}
 
-    tag = f" [{key_suffix}]" if key_suffix else ""
+    tag = f" [{', '.join(f'{k}={v}' for k, v in sorted(params.items()))}]" if params else ""
     what = f"train {method} on {variant} of {spec.dataset_id}/{condition}{tag}, seed {seed} ({settings.epochs} epochs)"
     if score_on:
         what += f", scored on {len(targets)} columns"

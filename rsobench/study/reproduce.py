@@ -98,12 +98,16 @@ class PaperPlan:
             self.not_run.append(f"{PAPER_POSE_METHOD} (the paper's pose model): torchvision's ImageNet weights of "
                                 "ResNet50 are not in torch's cache (copy resnet50-11ad3fa6.pth there)")
         stages: list[Stage] = []
+        rendered: set[str] = set()
         for protocol, spec in self.specs.items():
-            stages += self.protocol_stages(protocol, spec, sitting, cached_imagenet_weights("resnet50") is not None)
+            stages += self.protocol_stages(protocol, spec, sitting, cached_imagenet_weights("resnet50") is not None,
+                                           spec.render_sha256() in rendered)
+            rendered.add(spec.render_sha256())
         stages.append(self.report_stage(record_inputs(stages)))
         return stages
 
-    def protocol_stages(self, protocol: str, spec, sitting: Sitting, resnet50: bool) -> list[Stage]:
+    def protocol_stages(self, protocol: str, spec, sitting: Sitting, resnet50: bool,
+                        renders_shared: bool) -> list[Stage]:
         proto = PROTOCOLS[protocol]
         noise, gk = proto.noise, dict(proto.gk_params)
         condition = first_condition(spec)
@@ -157,7 +161,7 @@ class PaperPlan:
                                   samples=self.unet_samples if params is None else None, params=params)
                  for m, params, c, upstream in trains]
         every = unets + rows
-        return [dataset_stage(spec, needed_by=tuple(s.key for s in every)), *every]
+        return [dataset_stage(spec, tuple(s.key for s in every), renders_shared), *every]
 
     def report_stage(self, inputs: tuple[str, ...]) -> Stage:
         """The leaderboard tables of both datasets, the learning curve and ``REPORT.md``."""

@@ -80,18 +80,20 @@ def _expect(outputs, method: str, preset: str | None = None) -> dict:
             for f in files}
 
 
-def dataset_stage(spec, needed_by: tuple[str, ...]) -> Stage:
+def dataset_stage(spec, needed_by: tuple[str, ...], renders_shared: bool = False) -> Stage:
     """Generate a dataset into the cache; the board keeps its card (id, spec hash, counts,
     the sha256 of its files' hashes), against which a regenerated copy is checked. Needed
-    only by the stages that read it."""
+    only by the stages that read it. ``renders_shared``: another dataset of the study has
+    the same renders, which the generator links (the estimate is the degradation's)."""
     card = f"{DATASET_CARDS}/{spec.dataset_id}.json"
 
     def run(sitting: Sitting) -> None:
         folder = sitting.dataset(spec)
         write_json(sitting.board / card, dataset_card(folder))
 
-    return Stage(f"dataset/{spec.dataset_id}", "dataset", f"dataset {spec.dataset_id}", (card,), run,
-                 frames(spec), "frames", "render", needed_by=needed_by)
+    return Stage(f"dataset/{spec.dataset_id}", "dataset",
+                 f"dataset {spec.dataset_id}" + (" (the renders reused)" if renders_shared else ""), (card,), run,
+                 frames(spec), "frames", "degrade" if renders_shared else "render", needed_by=needed_by)
 
 
 def restore_stage(spec, method: str, params: dict | None = None, condition: str | None = None,
@@ -265,7 +267,7 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
     if score_on:
         what += f", scored on {len(targets)} columns"
     return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "train", what, outputs, run,
-                 settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
+                 settings.epochs * (subset or split_size(spec, "train")), "samples", f"train:{method}",
                  _expect(files, method, settings.preset))
 
 

@@ -426,6 +426,8 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                              f"{duration(max(deadline - time.perf_counter(), 0))}. Done: "
                              f"{len(result.done_before) + len(result.ran)} stages; left: {len(result.left)} "
                              f"(~{duration(left)}). Run the same command again to go on.")
+                for rest in todo[i - 1:]:
+                    sitting.echo(f"  left: {rest.kind:8s} {rest.what} (~{duration(estimate(rest, ledger))})")
                 result.seconds = time.perf_counter() - start
                 return result
             sitting.echo(f"[{i}/{len(todo)}] {stage.kind}: {stage.what} (~{duration(expected)}; "

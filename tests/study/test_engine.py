@@ -36,6 +36,7 @@ def tiny_board(tiny_dataset, tmp_path_factory):
     root = tmp_path_factory.mktemp("study")
     board, cache = root / "board", root / "cache"
     shutil.copytree(tiny_dataset, cache / "data" / tiny_dataset.name)
+    shutil.copytree(tiny_dataset.parent / ".cache", cache / "data" / ".cache")
     result = run_study(get_study("tiny"), _sitting(board, cache))
     assert result.ran and not result.done_before
     return board, cache, result
@@ -66,6 +67,7 @@ def test_a_wiped_cache_reruns_nothing_and_a_deleted_record_reruns_its_stage_alon
 
     gone = "records/iss-tiny-1.0.0/nominal/test/recovery/gk-tikhonov.json"
     (board / gone).unlink()
+    shutil.copytree(cache / "data" / ".cache", tmp_path / "new-cache" / "data" / ".cache")   # the star frames and ePSF
     lines: list[str] = []
     third = run_study(get_study("tiny"), _sitting(board, tmp_path / "new-cache", lines))
     assert third.ran == ["restore/iss-tiny-1.0.0/nominal/gk-tikhonov", "table/leaderboard", "report/study"]

@@ -321,6 +321,23 @@ def board_tables(spec, condition: str | None = None, pose: bool = True) -> tuple
     return (f"{stem}-recovery.md",) + ((f"{stem}-pose.md",) if pose else ())
 
 
+def recorded_seconds(board: Path, stage: Stage) -> float | None:
+    """The time a stage's records say it took: each evaluation's wall time, and for a train
+    stage the training behind them, once (for a stage made before the engine had a ledger)."""
+    import json
+
+    seconds, trainings = 0.0, {}
+    for relative in stage.outputs:
+        if not (relative.startswith(RECORDS + "/") and relative.endswith(".json")) or not (board / relative).is_file():
+            continue
+        record = json.loads((board / relative).read_text())
+        seconds += float(record.get("wall_seconds") or 0.0)
+        checkpoint = record.get("checkpoint") or {}
+        if stage.kind == "train" and checkpoint.get("budget"):
+            trainings[checkpoint.get("sha256")] = float(checkpoint["budget"].get("train_seconds") or 0.0)
+    return (seconds + sum(trainings.values())) or None
+
+
 def report_stage(inputs: tuple[str, ...], command: Callable[[Sitting], str]) -> Stage:
     """``STUDY.md``: the study's stages, each with its measured time and outputs, the total,
     and the command that resumes it; rebuilt when the records change."""
@@ -339,14 +356,18 @@ def report_stage(inputs: tuple[str, ...], command: Callable[[Sitting], str]) -> 
         for s in statuses:
             entry = ledger.entries.get(s.stage.key)
             seconds = entry["seconds"] if entry else None
-            total += seconds or 0.0
             state = duration(seconds) if seconds is not None else ("done" if s.done else "pending")
+            if seconds is None and s.done:
+                seconds = recorded_seconds(sitting.board, s.stage)
+                state = f"{duration(seconds)} (from its records)" if seconds else state
+            total += seconds or 0.0
             if s.stage.key == "report/study":
                 state = "this file"
             lines.append(f"| {s.stage.what} | {s.stage.kind} | {s.stage.units:,} {s.stage.unit} | {state} | "
                          f"{len(s.stage.outputs)} |")
-        lines += ["", f"Measured time of the stages in the ledger: {duration(total)} on "
-                      "the machines that ran them (2 CPU cores unless a record says otherwise)."]
+        lines += ["", f"Measured time of the stages: {duration(total)} on the machines that ran them (2 CPU cores "
+                      "unless a record says otherwise); a stage made before the engine is timed from its records "
+                      "(the training's seconds and each evaluation's wall time)."]
         atomic_write(sitting.board / "STUDY.md", lambda tmp: tmp.write_text("\n".join(lines) + "\n"))
 
     return Stage("report/study", "report", "STUDY.md (stages, times, how to resume)", ("STUDY.md",), run,

@@ -175,6 +175,17 @@ class Sitting:
                           "CPU may render differently")
         return folder
 
+    def note_training(self, result) -> None:
+        """Say where a training came from: trained now, resumed from the cache, or found
+        finished there (a :class:`rsobench.learn.train.TrainResult`)."""
+        if result.resumed_from == 0:
+            how = f"trained {result.epochs} epochs (no run in the cache)"
+        elif result.resumed_from >= result.epochs:
+            how = "found finished in the cache"
+        else:
+            how = f"resumed from the cache at epoch {result.resumed_from} of {result.epochs}"
+        self.echo(f"    {result.folder.name}: {how}")
+
     def publish_record(self, result, folder: str = "") -> None:
         """Copy an evaluation's record, its per-image results and examples from the cache's
         results folder (or its subfolder ``folder``) to the same place under

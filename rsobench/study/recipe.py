@@ -181,6 +181,7 @@ def recipe_stage(spec, row: str, row_params: dict, seed: int, recovery: str = "n
         result = train(METHOD, folder, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
                        recovery=recovery, out=sitting.checkpoints / trained_as,
                        results=sitting.results / trained_as, device=sitting.device, progress=sitting.progress)
+        sitting.note_training(result)
         for split in ("val", "test"):
             scored = evaluate(METHOD, folder, split=split, recovery=recovery, out=sitting.results / row,
                               params={"checkpoint": str(result.best), **at_test}, progress=sitting.progress)

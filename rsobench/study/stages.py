@@ -144,6 +144,7 @@ def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by
                        epochs=_epochs(sitting, folder, epochs, samples), out=sitting.checkpoints,
                        results=sitting.results, device=sitting.device, progress=sitting.progress,
                        recovery_params=upstream, noise=noise)
+        sitting.note_training(result)
         sitting.publish_file(result.log, str(Path(checkpoint).with_name("log.csv")))
         sitting.publish_file(result.best, checkpoint)
         return {"epochs": result.epochs, "model": method}
@@ -208,6 +209,7 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
         result = train(method, sitting.dataset(spec), condition=condition, epochs=epochs, seed=seed,
                        out=sitting.checkpoints, results=sitting.results, device=sitting.device,
                        progress=sitting.progress, noise=noise)
+        sitting.note_training(result)
         for target, target_condition in targets:
             sitting.publish_record(evaluate(method, sitting.dataset(target), condition=target_condition,
                                             params={"checkpoint": str(result.best)}, out=sitting.results,
@@ -255,6 +257,7 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
                        epochs=_epochs(sitting, folder, epochs, samples, subset), recovery=variant,
                        recovery_params=inputs, out=sitting.checkpoints, results=sitting.results,
                        device=sitting.device, progress=sitting.progress, noise=noise)
+        sitting.note_training(result)
         for target, target_condition in targets:
             sitting.publish_record(evaluate(method, sitting.dataset(target), condition=target_condition,
                                             recovery=variant, recovery_params=inputs if target is spec else {},

@@ -11,6 +11,7 @@ from .croissant import CROISSANT_FILE, check_croissant
 from .datasheet import DATASHEET_FILE
 from .layout import INDEX_FILE, MANIFEST_FILE, ROTATION_COLUMNS, load_index, load_manifest
 from ..files import sha256_file
+from ..sim.units import airmass
 
 LABEL_TOL = 1e-9
 
@@ -106,7 +107,8 @@ def dataset_card(path: str | Path) -> str:
         f"  images       {cam['width']} x {cam['height']} px, {cam['pixel_scale_arcsec']:.3f} arcsec/px, "
         f"{spec['render']['samples']} spp, exposure {spec['render']['exposure']}",
         f"  geometry     {geo['time_utc']}: range {geo['range_m'] / 1e3:.1f} km, elevation "
-        f"{geo['elevation_deg']:.1f} deg, sun phase angle {geo['phase_angle_deg']:.1f} deg, "
+        f"{geo['elevation_deg']:.1f} deg (airmass {airmass(geo['elevation_deg']):.2f}), sun phase angle "
+        f"{geo['phase_angle_deg']:.1f} deg, "
         f"object ~{geo['object_span_px']:.0f} px across",
         *condition_lines(m),
         f"  files        {len(m['files'])} listed, {size / 1e6:.1f} MB on disk",
@@ -126,10 +128,11 @@ def metadata_line(folder: Path) -> str:
 
 def condition_lines(manifest: dict) -> list[str]:
     """The dataset card's table of conditions: ePSF FWHM (built, and the figure the spec
-    asks for), sky, signal, noise, range and object size, and where the figures come from."""
+    asks for), sky, signal, noise, range, object size and how many FWHMs of the built ePSF
+    span the object, and where the figures come from."""
     geo, cam = manifest["geometry"], manifest["camera"]
     header = (f"  {'condition':<12} {'FWHM px':>7} {'arcsec':>6} {'(spec)':>6} {'sky e/px':>8} {'signal':>6} "
-              f"{'noise sigma':>11} {'range km':>8} {'object px':>9}  source")
+              f"{'noise sigma':>11} {'range km':>8} {'object px':>9} {'FWHMs across':>12}  source")
     lines = [header]
     for name, c in manifest["conditions"].items():
         spec = manifest["spec"]["conditions"].get(name, {})
@@ -142,6 +145,7 @@ def condition_lines(manifest: dict) -> list[str]:
         lines.append(f"  {name:<12} {fwhm_px:>7.2f} {fwhm_px * cam['pixel_scale_arcsec']:>6.2f} "
                      f"{(f'{target:.2f}' if target else '-'):>6} {sensor['sky_e']:>8.0f} "
                      f"{sensor.get('signal_scale', 1.0):>6.2f} {c['noise_sigma_true_median']:>11.2e} "
-                     f"{geo['range_m'] / 1e3:>8.1f} {geo['object_span_px']:>9.0f}  {source}")
+                     f"{geo['range_m'] / 1e3:>8.1f} {geo['object_span_px']:>9.0f} "
+                     f"{geo['object_span_px'] / fwhm_px:>12.1f}  {source}")
     return lines
 

@@ -425,3 +425,16 @@ def test_pixel_scale_and_diffraction():
     assert diffraction_fwhm_arcsec(0.5) == pytest.approx(1.03 * 550e-9 / 0.5 * 206264.806)
     with pytest.raises(SpecError):
         pixel_scale_arcsec(-1.0, 8.0)
+
+
+def test_airmass_follows_kasten_and_young():
+    import math
+
+    from rsobench.sim.units import airmass
+
+    for elevation in (90.0, 60.0, 45.0):          # far from the horizon: the plane-parallel sec z
+        assert airmass(elevation) == pytest.approx(1 / math.sin(math.radians(elevation)), rel=3e-3)
+    assert airmass(10.0) == pytest.approx(5.6, abs=0.02)       # Kasten & Young (1989): 5.60 at 10 deg,
+    assert airmass(10.0) < 1 / math.sin(math.radians(10.0))     # below sec z (5.76) near the horizon
+    with pytest.raises(SpecError, match="elevation_deg"):
+        airmass(-1.0)

@@ -25,10 +25,11 @@ import numpy as np
 import pandas as pd
 
 from ..bench.compare import error_matrix, paired_difference, shared_images
-from ..bench.records import load_record, record_path
+from ..bench.records import load_record
 from ..files import atomic_write
+from ..methods.store import method_label
 from .engine import Sitting, Stage
-from .stages import RECORDS, first_condition, record_files, split_size
+from .stages import RECORDS, first_condition, record_files, recovery_label, split_size
 
 # (row name, what it varies, settings over the cpu preset). Every row but ``preset`` and
 # those whose settings name their ``epochs`` trains for ABLATION_EPOCHS (half the preset's
@@ -155,26 +156,20 @@ def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _row_files(spec, condition: str, row: str, label: str, split: str) -> tuple[str, str]:
-    path = record_path(f"{RECORDS}/{row}", spec.dataset_id, condition, split, "pose", label, "none")
-    return path.as_posix(), path.with_suffix(".parquet").as_posix()
-
-
 def recipe_stage(spec, row: str, row_params: dict, seed: int, recovery: str = "none") -> Stage:
     """Train (or resume) one row and seed in the cache, score it on val and test, and keep
     both records under ``records/<row>/`` in the board. A row that changes only how the
     method predicts scores the preset's runs (trained again where the cache lost them)."""
     from ..bench.evaluate import evaluate
-    from ..learn.train import run_label, train, train_settings
+    from ..learn.train import changed_settings, train, train_settings
 
     params, epochs, batch_size, at_test = row_settings(row, row_params)
     settings = train_settings(METHOD, params, epochs, batch_size, seed)
     trained_as = "preset" if at_test and not params else row
     condition = first_condition(spec)
-    from ..methods.store import method_label
-
-    label = method_label(METHOD, {"preset": settings.preset, **_changed(settings), **at_test})
-    outputs = tuple(f for split in ("val", "test") for f in _row_files(spec, condition, row, label, split))
+    label = method_label(METHOD, {"preset": settings.preset, **changed_settings(METHOD, asdict(settings)), **at_test})
+    outputs = tuple(f for split in ("val", "test") for f in record_files(
+        spec, condition, "pose", label, recovery_label(recovery), split, folder=row))
 
     def run(sitting: Sitting) -> None:
         folder = sitting.dataset(spec)
@@ -192,12 +187,6 @@ def recipe_stage(spec, row: str, row_params: dict, seed: int, recovery: str = "n
                  f"recipe row {row}, seed {seed} ({settings.epochs} epochs)", outputs, run,
                  settings.epochs * split_size(spec, "train"), "samples", f"train:{METHOD}",
                  {o: expect for o in outputs}, needed_by=())
-
-
-def _changed(settings) -> dict:
-    from ..learn.train import changed_settings
-
-    return changed_settings(METHOD, asdict(settings))
 
 
 def recipe_runs(board: Path, spec, rows: list[str], seeds: tuple[int, ...]) -> pd.DataFrame:

@@ -55,9 +55,11 @@ def _epochs(sitting: Sitting, folder: Path, epochs: int | None, samples: int | N
 
 
 def record_files(spec, condition: str, task: str, label: str, recovery_label: str | None = None,
-                 split: str = "test") -> tuple[str, str]:
-    """A record and its per-image results, relative to the board."""
-    path = record_path(RECORDS, spec.dataset_id, condition, split, task, label, recovery_label)
+                 split: str = "test", folder: str = "") -> tuple[str, str]:
+    """A record and its per-image results, relative to the board (under ``records/``, or
+    ``records/<folder>/`` for runs kept apart from the main tables)."""
+    path = record_path(f"{RECORDS}/{folder}" if folder else RECORDS, spec.dataset_id, condition, split, task, label,
+                       recovery_label)
     return path.as_posix(), path.with_suffix(".parquet").as_posix()
 
 

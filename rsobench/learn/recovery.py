@@ -183,7 +183,7 @@ class RecoveryJob:
     def loss(self, x, y):
         import torch
 
-        return torch.nn.functional.mse_loss(self.model(x), y)
+        return torch.nn.functional.mse_loss(self.model(x).float(), y)      # float32 under a bf16 autocast
 
     def validate(self) -> dict:
         val_loss, val_psnr = evaluate_loss(self.model, self.val_x, self.val_y, self.device, self.settings.batch_size)

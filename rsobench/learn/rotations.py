@@ -16,6 +16,8 @@ rotation matrix (body to camera, the label of record ``R``):
 :func:`rotation_loss` is the squared Frobenius distance to the label for ``svd`` and
 ``6d`` (the paper's loss), ``min(||q - q*||^2, ||q + q*||^2)`` for ``quat`` (``q`` and
 ``-q`` are the same rotation), and the squared error of the angles for ``euler``.
+:func:`to_rotation` and :func:`rotation_loss` run in float32 outside any autocast,
+whatever precision the network ran in.
 
 References
 ----------
@@ -26,6 +28,8 @@ Brégier, R. (2021), Deep regression on manifolds: a 3D rotation case study, 3DV
 """
 
 from __future__ import annotations
+
+import functools
 
 import roma
 import torch
@@ -50,6 +54,20 @@ def _xyzw_to_wxyz(q: torch.Tensor) -> torch.Tensor:
     return torch.cat([q[..., 3:], q[..., :3]], dim=-1)
 
 
+def _in_float32(function):
+    """``function(output, ...)`` outside any autocast, on ``output`` in float32 (or wider):
+    the rotation maths of a head (an SVD, its products) runs in full precision even when
+    the network ran in bfloat16 (``precision = "bf16"``)."""
+
+    @functools.wraps(function)
+    def wrapper(output: torch.Tensor, *args):
+        with torch.autocast(output.device.type, enabled=False):
+            return function(output.to(torch.promote_types(output.dtype, torch.float32)), *args)
+
+    return wrapper
+
+
+@_in_float32
 def to_rotation(output: torch.Tensor, representation: str) -> torch.Tensor:
     """(N, size) head outputs -> (N, 3, 3) rotation matrices (differentiable)."""
     size = check_representation(representation)
@@ -78,6 +96,7 @@ def from_rotation(rotation: torch.Tensor, representation: str) -> torch.Tensor:
     return roma.rotmat_to_euler("xyz", rotation)
 
 
+@_in_float32
 def rotation_loss(output: torch.Tensor, rotation: torch.Tensor, representation: str) -> torch.Tensor:
     """Mean training loss of (N, size) outputs against (N, 3, 3) labels (see the module docstring)."""
     if representation in ("svd", "6d"):

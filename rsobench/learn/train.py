@@ -23,6 +23,15 @@ training (with ``deterministic = true`` also instead of oneDNN's convolutions, w
 rounding may differ between processes), so a run killed at any moment and started again
 with the same command resumes from ``last.pt`` and ends with the same weights, bit for
 bit, as an uninterrupted run on the same CPU.
+
+Three settings make a step cheaper without changing the recipe: ``precision = "bf16"``
+runs the forward pass and the loss under a bfloat16 autocast (the weights, their
+gradients and Adam stay in float32, and the losses are taken in float32: the pose head's
+SVD outside the autocast), ``channels_last`` keeps activations and weights in NHWC, and
+``fused_adam`` takes Adam's step in one fused kernel. ``precision = "fp32"``,
+``channels_last = false`` and ``fused_adam = false`` are the path from before them, bit
+for bit (``LATER_SETTINGS``: also what a checkpoint or a baseline file without them
+ran). The val pass stays in float32, so its figures are what ``rsobench evaluate`` gives.
 """
 
 from __future__ import annotations
@@ -48,6 +57,9 @@ LR_SCHEDULES = ("constant", "cosine", "onecycle")
 ONECYCLE_WARMUP = 0.3          # share of the steps that warm the lr up (Smith & Topin 2019's default)
 ONECYCLE_DIV = 25.0            # the warm-up starts at lr / 25
 NOT_IN_LABEL = ("epochs", "preset", "weights_file")   # a run may be extended; a file is named by its sha256
+PRECISIONS = ("fp32", "bf16")
+# settings newer than some checkpoints and baseline files: what a run did before they existed
+LATER_SETTINGS = {"precision": "fp32", "channels_last": False, "fused_adam": False}
 
 
 @dataclass(frozen=True)
@@ -66,6 +78,9 @@ class TrainSettings:
     lookahead_alpha: float
     patience: int
     deterministic: bool
+    precision: str
+    channels_last: bool
+    fused_adam: bool
     seed: int
 
     def validate(self) -> None:
@@ -81,6 +96,12 @@ class TrainSettings:
         check_number("--seed", self.seed, 0, 2**63 - 1, integer=True)
         if not isinstance(self.deterministic, bool):
             raise SpecError("deterministic", self.deterministic, "true or false")
+        if self.precision not in PRECISIONS:
+            raise SpecError("precision", self.precision, "'fp32' (float32 throughout) or 'bf16' (bfloat16 autocast "
+                                                         "of the forward pass; weights, optimiser and loss in float32)")
+        for name in ("channels_last", "fused_adam"):
+            if not isinstance(getattr(self, name), bool):
+                raise SpecError(name, getattr(self, name), "true or false")
 
     def identity(self) -> dict:
         """What a resumed run must share with the run it continues (all but ``epochs``)."""
@@ -121,7 +142,7 @@ def train_settings(method: str, params: dict | None = None, epochs: int | None =
     preset = params.pop("preset")
     if preset not in baseline.presets:
         raise SpecError("preset", preset, f"one of {', '.join(baseline.presets)}")
-    values = {**baseline.presets[preset], **baseline.train, "seed": seed}
+    values = {**LATER_SETTINGS, **baseline.presets[preset], **baseline.train, "seed": seed}
     allowed = [f.name for f in fields(settings_class) if f.name not in ("preset", "seed")]
     for key, value in params.items():
         if key not in allowed:
@@ -189,6 +210,14 @@ def scheduled_lr(settings: TrainSettings, progress: float) -> float:
         start = settings.lr / ONECYCLE_DIV
         return start + (settings.lr - start) * 0.5 * (1 - math.cos(math.pi * progress / ONECYCLE_WARMUP))
     return 0.5 * settings.lr * (1 + math.cos(math.pi * (progress - ONECYCLE_WARMUP) / (1 - ONECYCLE_WARMUP)))
+
+
+def autocast(settings: TrainSettings, device):
+    """The autocast of a run's training forward passes: bfloat16 with ``precision =
+    "bf16"`` (weights, gradients and the optimiser stay in float32), none with ``fp32``."""
+    import torch
+
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=settings.precision == "bf16")
 
 
 def seeded_model(build, seed: int):
@@ -261,8 +290,8 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
 
     settings, device = job.settings, job.device
     last_path, best_path, log_path = run_dir / "last.pt", run_dir / "best.pt", run_dir / "log.csv"
-    optimizer = Lookahead(torch.optim.Adam(job.trainable.parameters(), lr=settings.lr), k=settings.lookahead_k,
-                          alpha=settings.lookahead_alpha)
+    adam = torch.optim.Adam(job.trainable.parameters(), lr=settings.lr, fused=settings.fused_adam or None)
+    optimizer = Lookahead(adam, k=settings.lookahead_k, alpha=settings.lookahead_alpha)
     state = {"epoch": 0, "best_epoch": 0, "best_val": math.inf, "stale_epochs": 0, "val_curve": []}
     resumed_from = 0
     if last_path.exists():
@@ -278,6 +307,8 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                                                      "to train again)")
         resumed_from = state["epoch"]
     job.model.to(device)
+    if settings.channels_last:           # NHWC, oneDNN's own layout: no reorder around each convolution
+        job.model.to(memory_format=torch.channels_last)
     _move_optimizer(optimizer, device)
 
     saved_flags = torch.are_deterministic_algorithms_enabled(), torch.backends.mkldnn.enabled
@@ -298,7 +329,10 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                 for step, (x, y) in enumerate(job.batches(epoch_generator(settings.seed, epoch))):
                     for group in optimizer.optimizer.param_groups:
                         group["lr"] = scheduled_lr(settings, (epoch - 1 + step / steps) / settings.epochs)
-                    loss = job.loss(x, y)
+                    if settings.channels_last and x.dim() == 4:
+                        x = x.contiguous(memory_format=torch.channels_last)
+                    with autocast(settings, device):
+                        loss = job.loss(x, y)             # in float32: the jobs' losses cast their outputs
                     optimizer.zero_grad()
                     loss.backward()
                     optimizer.step()
@@ -310,7 +344,7 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                 bar.close()
             torch.backends.mkldnn.enabled = saved_flags[1]      # inference: the weights are not touched
             job.model.eval()
-            scores = job.validate()
+            scores = job.validate()         # in float32 (its figures are what rsobench evaluate would give)
             torch.backends.mkldnn.enabled = not settings.deterministic
             row = {"epoch": epoch, "train_loss": total / seen, **scores, "seconds": time.perf_counter() - t0}
             state["val_curve"] = [*state["val_curve"], row]
@@ -340,15 +374,17 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
 
 def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, path: Path, method: str) -> None:
     """A ``last.pt`` must be of this very run (dataset, condition, inputs, settings). A
-    setting that the checkpoint predates counts as the preset's default (what the run did
-    before the setting existed)."""
+    setting that the checkpoint predates counts as what the run did before the setting
+    existed: its value in ``LATER_SETTINGS`` (e.g. ``precision = "fp32"``), else the
+    preset's default."""
     same_data = all(previous.get(k) == v for k, v in provenance.items() if k != "method")
     defaults = asdict(train_settings(method, {"preset": settings.preset}, seed=settings.seed))
-    ran = {**defaults, **previous.get("settings", {})}
-    same_settings = {k: v for k, v in ran.items() if k != "epochs"} == settings.identity()
-    if not same_data or not same_settings:
-        raise SpecError("--out", str(path.parent), "a folder without another run's checkpoint: this last.pt is of "
-                                                   "other data or settings; remove it or choose another --out")
+    ran = {k: v for k, v in {**defaults, **LATER_SETTINGS, **previous.get("settings", {})}.items() if k != "epochs"}
+    if not same_data or ran != settings.identity():
+        other = [f"{k} = {v!r}" for k, v in ran.items() if settings.identity().get(k) != v]
+        named = f" ({', '.join(other)} there)" if other else ""
+        raise SpecError("--out", str(path.parent), f"a folder without another run's checkpoint: this last.pt is of "
+                                                   f"other data or settings{named}; remove it or choose another --out")
 
 
 def _finished(state: dict, settings) -> bool:

@@ -27,7 +27,9 @@ from rsobench.methods.store import split_rows
 from conftest import REPO
 
 CHANCE = np.pi / 2 + 2 / np.pi
-SMALL = {"crop_px": 64, "jitter_px": 2, "deterministic": True, "patience": 100}
+# torch's own float32 convolutions (bit-identical resume), the path before precision = "bf16" & co.
+SMALL = {"crop_px": 64, "jitter_px": 2, "deterministic": True, "precision": "fp32", "channels_last": False,
+         "fused_adam": False, "patience": 100}
 
 
 @pytest.fixture(scope="module")

@@ -65,8 +65,10 @@ def test_checkpoint_round_trip_gives_identical_outputs(trained, tiny_dataset, tm
     np.testing.assert_array_equal(first, again)
 
 
-def test_killed_run_resumes_to_the_same_weights(tiny_dataset, tmp_path):
-    params = {"crop_px": 32}
+@pytest.mark.parametrize("path", [{}, {"deterministic": True, "precision": "fp32", "channels_last": False,
+                                      "fused_adam": False}], ids=["preset", "fp32-deterministic"])
+def test_killed_run_resumes_to_the_same_weights(path, tiny_dataset, tmp_path):
+    params = {"crop_px": 32, **path}
     whole = train("unet", tiny_dataset, epochs=5, params=params, out=tmp_path / "whole", results=tmp_path / "r",
                   progress=False)
     code = ("from rsobench.learn.train import train; "

@@ -98,6 +98,56 @@ def paired_difference(variant: np.ndarray, reference: np.ndarray, replicates: in
                             variant.shape[0], reference.shape[0])
 
 
+@dataclass(frozen=True)
+class GapClosed:
+    """The share of the ``none - clean`` gap a recovery variant closes:
+    ``(none - variant) / (none - clean)`` in mean angular error, with its interval."""
+
+    share: float
+    low: float
+    high: float
+    images: int
+
+
+def gap_closed(none: np.ndarray, variant: np.ndarray, clean: np.ndarray, replicates: int = REPLICATES,
+               confidence: float = CONFIDENCE, seed: int = SEED) -> GapClosed:
+    """``(none - variant) / (none - clean)`` and its percentile bootstrap interval.
+
+    1 closes the whole gap (the variant's error is the clean oracle's), 0 none of it,
+    below 0 the variant is worse than no recovery. Each replicate draws the images with
+    replacement (one draw for the three rows, which scored the same test images) and each
+    row's seeds with replacement, as :func:`paired_difference` does; a replicate whose gap
+    ``none - clean`` is not positive gives no finite share, and the interval is then taken
+    over the shares as they are (an infinite bound says the gap is not resolved).
+
+    Parameters
+    ----------
+    none, variant, clean : ndarray, shape (seeds, images)
+        Per-image errors of the pose model on no recovery, on the variant and on the clean
+        renders, on the same images (columns).
+    """
+    rows = [np.atleast_2d(np.asarray(r, dtype=np.float64)) for r in (none, variant, clean)]
+    n = rows[0].shape[1]
+    if any(r.shape[1] != n for r in rows) or not n:
+        raise ValueError(f"rows of errors on the same images, got {[r.shape for r in rows]}")
+    rng = np.random.default_rng(seed)
+    weights = rng.multinomial(n, np.full(n, 1 / n), size=replicates) / n
+    means = []
+    for row in rows:
+        per_seed = weights @ row.T
+        pick = rng.integers(0, row.shape[0], size=(replicates, row.shape[0]))
+        means.append(np.take_along_axis(per_seed, pick, axis=1).mean(axis=1))
+    m_none, m_variant, m_clean = means
+    gap = m_none - m_clean
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shares = np.where(gap > 0, (m_none - m_variant) / gap, np.where(m_none - m_variant >= 0, np.inf, -np.inf))
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(shares, [alpha, 1 - alpha], method="inverted_cdf")
+    point_gap = rows[0].mean() - rows[2].mean()
+    share = (rows[0].mean() - rows[1].mean()) / point_gap if point_gap > 0 else float("nan")
+    return GapClosed(float(share), float(low), float(high), n)
+
+
 def unpaired_difference(variant: np.ndarray, reference: np.ndarray, replicates: int = REPLICATES,
                         confidence: float = CONFIDENCE, seed: int = SEED) -> PairedDifference:
     """``mean(variant) - mean(reference)`` of two independent samples (other test images:

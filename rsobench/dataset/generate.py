@@ -51,6 +51,7 @@ from .work import DegradeJob, FrameStore, degrade_chunk, render_chunk, scene_inf
 
 MANIFEST_SCHEMA_VERSION = 2   # 2: noise_sigma_true, psf/<condition>.npy
 CACHE_DIR = ".cache"
+DEFAULT_CUTOUT_PX = 25      # the ePSF's star cutouts; a larger kernel_px widens them
 DEPENDENCIES = ("bpy", "numpy", "scipy", "pyarrow", "pandas", "astropy", "photutils", "sgp4", "OpenEXR",
                 "distributed")
 
@@ -342,7 +343,8 @@ def ensure_psf(spec: DatasetSpec, condition: ConditionSpec, folder: Path, out: P
     return its facts.
 
     From ``psf_file`` when given (checked by :func:`rsobench.sim.kernel.read_psf_kernel`), else
-    built by Anderson's method from simulated star frames. Star frames and the built ePSF
+    built by Anderson's method from simulated star frames, in star cutouts of the kernel's
+    size (at least :data:`DEFAULT_CUTOUT_PX`). Star frames and the built ePSF
     are cached under ``<out>/.cache/epsf/<hash>`` so that datasets sharing a star-field
     setting build it once.
     """
@@ -358,13 +360,16 @@ def ensure_psf(spec: DatasetSpec, condition: ConditionSpec, folder: Path, out: P
     stars = spec.star_field(condition)
     build = {"oversampling": condition.epsf_oversampling, "maxiters": condition.epsf_max_iters,
              "kernel_px": condition.kernel_px}
+    cutout_px = max(DEFAULT_CUTOUT_PX, condition.kernel_px)
+    if cutout_px != DEFAULT_CUTOUT_PX:          # keyed only where it differs: older caches stay valid
+        build["cutout_px"] = cutout_px
     key = canonical_sha256({"stars": spec.resolved_condition(condition)["stars"], "build": build})
     cache = out / CACHE_DIR / "epsf" / key[:16]
     cached_fits, cached_png = cache / "epsf.fits", cache / "epsf.png"
     if not cached_fits.exists():
         frames = simulate_star_frames(stars, cache / "frames", progress=progress)
-        result = build_epsf(frames, oversampling=build["oversampling"], kernel_px=build["kernel_px"],
-                            maxiters=build["maxiters"], progress=progress)
+        result = build_epsf(frames, oversampling=build["oversampling"], cutout_px=cutout_px,
+                            kernel_px=build["kernel_px"], maxiters=build["maxiters"], progress=progress)
         write_psf_fits(result, cached_fits, preview=cached_png)
     for source, dest in ((cached_fits, target), (cached_png, folder / psf_relpath(condition.name, ".png"))):
         if not dest.exists():

@@ -9,6 +9,8 @@
   0; ``make demo``), in a board that is never committed;
 - ``transfer``: methods learnt on the station's nominal condition scored on every (object,
   pass, condition) column, with in-domain references (``make transfer``);
+- ``ladder``: the severity ladder (:mod:`rsobench.study.ladder`): headroom for pose on rungs
+  of seeing and range, then recovery's share of it where there is some;
 - ``recipe``: the pose recipe's ablation on ``iss-small-1.0.0`` (:mod:`rsobench.study.recipe`),
   every row with 3 seeds.
 
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 from ..errors import SpecError
 from .engine import Sitting, Stage, Study
+from .ladder import LADDER_SPECS, RUNGS, ladder_stages
 from .protocols import CLASSICAL, POSE_INPUTS, UNETS
 from .recipe import ROWS, recipe_stage, write_recipe_table
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
@@ -142,6 +145,10 @@ def _transfer(sitting: Sitting) -> list[Stage]:
     return transfer_stages(sitting.seeds)
 
 
+def _ladder(sitting: Sitting) -> list[Stage]:
+    return ladder_stages(sitting, {name: _spec(name) for name in LADDER_SPECS})
+
+
 def _recipe(sitting: Sitting) -> list[Stage]:
     return recipe_stages(sitting.seeds)
 
@@ -161,6 +168,11 @@ STUDIES = {
                                   "station, the high pass and the SL-16 rocket body, with in-domain U-Nets "
                                   "retrained in the poor-seeing and twilight columns (3 seeds)", "leaderboard/transfer",
                       (0, 1, 2), _transfer),
+    "ladder": Study("ladder", f"the severity ladder: {len(RUNGS)} rungs of seeing and range on "
+                              f"{' and '.join(LADDER_SPECS)} (5,500 rotations each, 1,000 test); the pose preset on "
+                              "none and clean (3 seeds) first, then every recovery row, then the pose preset on each "
+                              "recovery variant where clean is measurably better than none", "leaderboard/ladder",
+                    (0, 1, 2), _ladder),
     "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
                               f"it, on {LEADERBOARD_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
                     (0, 1, 2), _recipe),

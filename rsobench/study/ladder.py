@@ -1,0 +1,377 @@
+"""The severity ladder: where does recovery help pose, and by how much?
+
+The station on one pass (2008-09-22 over Bristol) at two moments, ``iss-ladder`` (the
+peak: 26 deg, 733 km, ~62 px across) and ``iss-ladder-low`` (rising: 10 deg, 1,318 km,
+~35 px), each seen on nights of several Fried parameters: a **rung** is a (dataset,
+condition), and rungs are ordered by how many of their built ePSF's FWHMs span the object.
+Both datasets hold the same 5,500 uniform rotations in the same splits (4,000 / 500 /
+1,000), so every comparison, within a rung or across rungs, pairs on the same test
+rotations.
+
+What the study measures on each rung (``rsobench study run ladder``):
+
+1. **Headroom**: the pose preset (``resnet18-svd``, a budget of :data:`POSE_SAMPLES`
+   training samples) on ``none`` and on the clean renders, 3 seeds, and ``nearest-train``
+   on both. ``clean - none`` paired on the same test images, seeds pooled
+   (:func:`rsobench.bench.compare.paired_difference`), says whether any recovery can help.
+   The clean renders do not depend on the seeing, so the rungs of one dataset share its
+   clean models (trained under its first condition).
+2. **Recovery's share**: every recovery row (``none``, ``gk-tikhonov``, ``unet`` and
+   ``gk-unet`` trained in the rung's domain) scored on every rung; and, on each rung where
+   clean is measurably better than none, the pose preset on each recovery variant, 3 seeds,
+   with the gap it closes, ``(none - variant) / (none - clean)``
+   (:func:`rsobench.bench.compare.gap_closed`). The gated stages join the study once
+   their rung's headroom records are in the board (screen first, then spend).
+3. **Learning against lookup** on the nominal rung: the preset's mean and median against
+   ``nearest-train``, from the same records.
+
+Outputs (``leaderboard/ladder/``): ``<stem>-ladder.{md,csv,png}`` (:func:`write_ladder_tables`),
+each rung's recovery and pose tables, ``STUDY.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..bench.compare import error_matrix, gap_closed, paired_difference, shared_images
+from ..figures import new_figure, save_figure
+from ..files import atomic_write
+from ..methods.store import CLEAN
+from .engine import DATASET_CARDS, Sitting, Stage
+from .protocols import UNETS
+from .stages import (control_stage, dataset_stage, first_condition, pose_stage, record_inputs, report_stage,
+                     restore_stage, unet_checkpoint, unet_score_stage, unet_train_stage)
+
+LADDER_SPECS = ("iss-ladder", "iss-ladder-low")
+# (dataset name, condition): the nominal rung first (the main leaderboard's dataset)
+RUNGS = (("iss-ladder", "r0-105mm"), ("iss-ladder", "r0-50mm"), ("iss-ladder", "r0-33mm"),
+         ("iss-ladder-low", "r0-105mm"), ("iss-ladder-low", "r0-50mm"))
+NOMINAL = RUNGS[0]
+# the pose preset's budget: its 50 epochs on iss-small's 800 training images (10 epochs of 4,000)
+POSE_SAMPLES = 40_000
+VARIANTS = ("gk-tikhonov", "unet", "gk-unet")
+INPUTS = ("none", *VARIANTS, CLEAN)
+RECOVERY_ROWS = ("none", "gk-tikhonov", *UNETS)
+POSE_METHOD = "resnet18-svd"
+CHANCE_RAD = math.pi / 2 + 2 / math.pi
+STEM = "iss-ladder-test"
+
+
+@dataclass
+class Rung:
+    """One rung's declared records (board paths of the record JSON files): the pose
+    preset's per input (one per seed), ``nearest-train``'s per input, the recovery rows'."""
+
+    dataset_id: str
+    condition: str
+    pose: dict[str, list[str]] = field(default_factory=dict)
+    nearest: dict[str, str] = field(default_factory=dict)
+    recovery: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return f"{self.dataset_id}/{self.condition}"
+
+
+def _json(outputs: tuple[str, ...]) -> str:
+    return next(o for o in outputs if o.endswith(".json"))
+
+
+def _load_errors(board: Path, paths: list[str]) -> list[pd.DataFrame] | None:
+    """The per-sample results of records (None unless every one is in the board)."""
+    import json
+
+    frames = []
+    for relative in paths:
+        record_file = board / relative
+        if not record_file.is_file():
+            return None
+        record = json.loads(record_file.read_text())
+        frames.append(pd.read_parquet(record_file.with_name(record["results_file"])))
+    return frames
+
+
+def headroom(board: Path, rung: Rung):
+    """``clean - none`` of the pose preset on a rung (a :class:`PairedDifference`), or None
+    while any of its records is missing."""
+    none, clean = (_load_errors(board, rung.pose.get(i, [])) for i in ("none", CLEAN))
+    if not none or not clean:
+        return None
+    ids = shared_images(none, clean)
+    return paired_difference(error_matrix(clean, ids), error_matrix(none, ids))
+
+
+def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = POSE_SAMPLES,
+                  unet_epochs: int | None = None) -> list[Stage]:
+    """The ladder's stages in the order they pay off: datasets; ``nearest-train`` on none
+    and clean; the headroom screen (per seed: each dataset's clean model, then each rung's
+    ``none`` model); the
+    recovery rows of every rung (U-Nets trained in the rung's domain, seed 0); the pose
+    models on the recovery variants of each rung whose headroom is measured and positive;
+    the tables and the report. ``specs``: the dataset specs by name (those of ``rungs``)."""
+    seeds = sitting.seeds
+    table = {key: Rung(specs[key[0]].dataset_id, key[1]) for key in rungs}
+    screen, controls, recovery, gated, trains = [], [], [], [], []
+    clean_pose: dict[str, list[str]] = {}
+    for seed in seeds:
+        for name, spec in specs.items():
+            stage = pose_stage(spec, CLEAN, {}, seed, None, first_condition(spec), samples=pose_samples)
+            screen.append(stage)
+            clean_pose.setdefault(name, []).append(_json(stage.outputs))
+        for key in rungs:
+            stage = pose_stage(specs[key[0]], "none", {}, seed, None, key[1], samples=pose_samples)
+            screen.append(stage)
+            table[key].pose.setdefault("none", []).append(_json(stage.outputs))
+    for name, spec in specs.items():
+        stage = control_stage(spec, "nearest-train", CLEAN, condition=first_condition(spec))
+        controls.append(stage)
+        for key in rungs:
+            if key[0] == name:
+                table[key].pose[CLEAN] = clean_pose[name]
+                table[key].nearest[CLEAN] = _json(stage.outputs)
+    for key in rungs:
+        spec, condition, rung = specs[key[0]], key[1], table[key]
+        stage = control_stage(spec, "nearest-train", "none", condition=condition)
+        controls.append(stage)
+        rung.nearest["none"] = _json(stage.outputs)
+        for method in ("none", "gk-tikhonov"):
+            stage = restore_stage(spec, method, condition=condition)
+            recovery.append(stage)
+            rung.recovery[method] = _json(stage.outputs)
+        checkpoints = {m: unet_checkpoint(spec, m, 0, unet_epochs, condition) for m in UNETS}
+        users = {m: [] for m in UNETS}
+        for method in UNETS:
+            stage = unet_score_stage(spec, method, checkpoints[method], condition=condition)
+            recovery.append(stage)
+            users[method].append(stage.key)
+            rung.recovery[method] = _json(stage.outputs)
+        if _measurably_helps(headroom(sitting.board, rung)):
+            for variant in VARIANTS:
+                params = {"checkpoint": checkpoints[variant]} if variant in UNETS else {}
+                for seed in seeds:
+                    stage = pose_stage(spec, variant, params, seed, None, condition, samples=pose_samples)
+                    gated.append(stage)
+                    rung.pose.setdefault(variant, []).append(_json(stage.outputs))
+                    if variant in UNETS:
+                        users[variant].append(stage.key)
+        trains += [unet_train_stage(spec, m, 0, unet_epochs, needed_by=tuple(users[m]), condition=condition)
+                   for m in UNETS]
+    rows = screen + controls + recovery + gated
+    inputs = record_inputs(rows)
+    datasets = [dataset_stage(spec, needed_by=tuple(s.key for s in rows + trains)) for spec in specs.values()]
+    ordered = [table[key] for key in rungs]
+    outputs = tuple(f"{STEM}-ladder.{ext}" for ext in ("md", "csv", "png"))
+
+    def tables(sitting: Sitting) -> None:
+        from ..bench.leaderboard import build_leaderboard
+
+        text = build_leaderboard(sitting.board / "records", sitting.board, [s.dataset_id for s in specs.values()])
+        sitting.echo(text + "\n" + write_ladder_tables(sitting.board, ordered, seeds))
+
+    stage = Stage("table/ladder", "table", "the ladder table and figure, each rung's tables", outputs, tables,
+                  inputs=inputs)
+    return (datasets + controls + screen + trains + recovery + gated
+            + [stage, report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")])
+
+
+def _measurably_helps(difference) -> bool:
+    return difference is not None and difference.verdict == "helps"
+
+
+# ----------------------------------------------------------------------------------------
+# The table and the figure
+
+
+def _card(board: Path, dataset_id: str) -> dict:
+    import json
+
+    path = board / DATASET_CARDS / f"{dataset_id}.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def _fmt(value, spec: str, missing: str = "-") -> str:
+    return missing if value is None or (isinstance(value, float) and not math.isfinite(value)) else spec.format(value)
+
+
+def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
+    """One row per rung: its observation (range, elevation, airmass, built and specified
+    FWHM, object size, FWHMs across), per input the pose preset's mean angular error (the
+    mean over seeds of each seed's mean, with the std over seeds, and the seeds counted) and
+    its interval (images and seeds resampled), ``nearest-train`` on none and on clean, the
+    headroom ``clean - none`` with its interval and verdict, and each variant's gap closed
+    with its interval and its paired verdict against none; the recovery rows' footprint MSE
+    and SSIM. Cells whose records are not in the board are NaN."""
+    board = Path(board)
+    rows = []
+    for rung in rungs:
+        card = _card(board, rung.dataset_id)
+        geo, facts = card.get("geometry", {}), card.get("conditions", {}).get(rung.condition, {})
+        row = {"rung": rung.name, "dataset_id": rung.dataset_id, "condition": rung.condition,
+               "range_km": geo.get("range_m", math.nan) / 1e3, "elevation_deg": geo.get("elevation_deg", math.nan),
+               "airmass": geo.get("airmass", math.nan), "fwhm_px": facts.get("fwhm_px") or math.nan,
+               "fwhm_arcsec": facts.get("fwhm_arcsec") or math.nan,
+               "fwhm_arcsec_spec": facts.get("psf_fwhm_arcsec") or math.nan,
+               "object_px": geo.get("object_span_px", math.nan), "fwhms_across": facts.get("fwhms_across") or math.nan}
+        errors = {i: _load_errors(board, rung.pose[i]) for i in INPUTS if rung.pose.get(i)}
+        errors = {i: e for i, e in errors.items() if e}
+        ids = shared_images(*errors.values()) if errors else np.array([], dtype=np.int64)
+        matrices = {i: error_matrix(e, ids) for i, e in errors.items()} if len(ids) else {}
+        for name in INPUTS:
+            m = matrices.get(name)
+            row[f"{name}_mean"] = float(m.mean()) if m is not None else math.nan
+            row[f"{name}_seed_std"] = float(m.mean(axis=1).std(ddof=1)) if m is not None and len(m) > 1 else math.nan
+            row[f"{name}_median"] = float(np.median(m)) if m is not None else math.nan
+            row[f"{name}_seeds"] = len(m) if m is not None else 0
+            interval = paired_difference(m, np.zeros((1, m.shape[1]))) if m is not None else None
+            row[f"{name}_low"] = interval.low if interval else math.nan
+            row[f"{name}_high"] = interval.high if interval else math.nan
+        for name in ("none", CLEAN):
+            frames = _load_errors(board, [rung.nearest[name]]) if name in rung.nearest else None
+            m = error_matrix(frames, ids) if frames and len(ids) else None
+            row[f"nearest_{name}_mean"] = float(m.mean()) if m is not None else math.nan
+            row[f"nearest_{name}_median"] = float(np.median(m)) if m is not None else math.nan
+        row["images"] = len(ids)
+        if "none" in matrices and CLEAN in matrices:
+            d = paired_difference(matrices[CLEAN], matrices["none"])
+            row.update(headroom=d.mean, headroom_low=d.low, headroom_high=d.high, headroom_verdict=d.verdict)
+        else:
+            row.update(headroom=math.nan, headroom_low=math.nan, headroom_high=math.nan, headroom_verdict="pending")
+        for variant in VARIANTS:
+            if {"none", variant, CLEAN} <= set(matrices):
+                g = gap_closed(matrices["none"], matrices[variant], matrices[CLEAN])
+                d = paired_difference(matrices[variant], matrices["none"])
+                row.update({f"{variant}_gap": g.share, f"{variant}_gap_low": g.low, f"{variant}_gap_high": g.high,
+                            f"{variant}_vs_none": d.mean, f"{variant}_vs_none_verdict": d.verdict})
+            else:
+                row.update({f"{variant}_gap": math.nan, f"{variant}_gap_low": math.nan,
+                            f"{variant}_gap_high": math.nan, f"{variant}_vs_none": math.nan,
+                            f"{variant}_vs_none_verdict": "-"})
+        for method in RECOVERY_ROWS:
+            metrics = _recovery_metrics(board, rung.recovery.get(method))
+            row[f"mse_fp_{method}"] = metrics.get("mse_footprint", math.nan)
+            row[f"ssim_fp_{method}"] = metrics.get("ssim_footprint", math.nan)
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    return frame.sort_values("fwhms_across", ascending=False, na_position="last", kind="stable").reset_index(drop=True)
+
+
+def _recovery_metrics(board: Path, relative: str | None) -> dict:
+    import json
+
+    if not relative or not (board / relative).is_file():
+        return {}
+    return {k: v.get("mean") if isinstance(v, dict) else v
+            for k, v in json.loads((board / relative).read_text())["metrics"].items()}
+
+
+def _cell(row, name: str) -> str:
+    if not row[f"{name}_seeds"]:
+        return "pending"
+    spread = f" ± {row[f'{name}_seed_std']:.3f}" if row[f"{name}_seeds"] > 1 else ""
+    return f"{row[f'{name}_mean']:.3f}{spread} ({row[f'{name}_seeds']})"
+
+
+def _gap(row, variant: str) -> str:
+    if not math.isfinite(row[f"{variant}_gap"]):
+        return "-"
+    return (f"{row[f'{variant}_gap']:+.2f} [{_fmt(row[f'{variant}_gap_low'], '{:+.2f}', '-inf')}, "
+            f"{_fmt(row[f'{variant}_gap_high'], '{:+.2f}', '+inf')}]")
+
+
+def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
+    """The ladder table, its recovery table and how to read them."""
+    lines = ["# The severity ladder: when does recovery help pose?", "",
+             f"The pose preset (`{POSE_METHOD}`, {POSE_SAMPLES:,} training samples) on each input, mean angular "
+             f"error in rad over the test images (± the std over seeds; seeds counted), on every rung; chance "
+             f"{CHANCE_RAD:.2f}. *Headroom* is clean - none paired on the same test images, seeds and images "
+             "resampled (95% interval): recovery can help pose only where it is measurably below 0. *Gap closed* "
+             "is (none - variant) / (none - clean): 1 is the clean oracle's error, 0 no recovery's. Rungs run "
+             "from the most FWHMs of seeing across the object to the fewest.", "",
+             "| Rung | Range km | Elev. deg | Airmass | FWHM px (arcsec; spec) | FWHMs across | none | "
+             + " | ".join(VARIANTS) + " | clean | nearest-train (none; clean) | headroom clean - none | verdict | "
+             + " | ".join(f"gap closed: {v}" for v in VARIANTS) + " |",
+             "|---|" + "---:|" * 5 + "---:|" * (len(INPUTS) + 1) + "---|---|" + "---|" * len(VARIANTS)]
+    for _, row in frame.iterrows():
+        headroom_text = (f"{row.headroom:+.3f} [{row.headroom_low:+.3f}, {row.headroom_high:+.3f}]"
+                         if math.isfinite(row.headroom) else "pending")
+        lines.append(
+            f"| {row.rung} | {_fmt(row.range_km, '{:.0f}')} | {_fmt(row.elevation_deg, '{:.1f}')} | "
+            f"{_fmt(row.airmass, '{:.2f}')} | {_fmt(row.fwhm_px, '{:.2f}')} ({_fmt(row.fwhm_arcsec, '{:.2f}')}\"; "
+            f"{_fmt(row.fwhm_arcsec_spec, '{:.2f}')}\") | {_fmt(row.fwhms_across, '{:.1f}')} | "
+            + " | ".join(_cell(row, name) for name in INPUTS)
+            + f" | {_fmt(row.nearest_none_mean, '{:.3f}')}; {_fmt(row.nearest_clean_mean, '{:.3f}')} | "
+            f"{headroom_text} | {row.headroom_verdict} | " + " | ".join(_gap(row, v) for v in VARIANTS) + " |")
+    lines += ["", "## Recovery on every rung", "",
+              "Footprint MSE (SSIM) over the test images; U-Nets trained in the rung's domain (seed 0).", "",
+              "| Rung | FWHMs across | " + " | ".join(RECOVERY_ROWS) + " |", "|---|---:|" + "---:|" * len(RECOVERY_ROWS)]
+    for _, row in frame.iterrows():
+        cells = [f"{_fmt(row[f'mse_fp_{m}'], '{:.3e}')} ({_fmt(row[f'ssim_fp_{m}'], '{:.4f}')})" for m in RECOVERY_ROWS]
+        lines.append(f"| {row.rung} | {_fmt(row.fwhms_across, '{:.1f}')} | " + " | ".join(cells) + " |")
+    lines += ["", f"Seeds: {', '.join(map(str, seeds))}. Recovery variants' pose models run only on rungs whose "
+                  "headroom is measured and below 0 (`-` elsewhere). Made by `rsobench study run ladder` from the "
+                  "records under `records/`; `docs/studies.md`."]
+    return "\n".join(lines) + "\n"
+
+
+def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
+    """Left: mean angular error against FWHMs across the object (log axis), one line per
+    input with its interval band, ``nearest-train`` dashed, chance. Right: the recovery
+    rows' footprint MSE on each rung."""
+    fig = new_figure(11, 4.2)
+    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    x = frame.fwhms_across.to_numpy(float)
+    colours = dict(zip(INPUTS, ("#444444", "#1f77b4", "#2ca02c", "#9467bd", "#d62728")))
+    for name in INPUTS:
+        y = frame[f"{name}_mean"].to_numpy(float)
+        ok = np.isfinite(x) & np.isfinite(y)
+        if not ok.any():
+            continue
+        order = np.argsort(x[ok])
+        left.plot(x[ok][order], y[ok][order], "o-", color=colours[name], label=name, lw=1.4, ms=4)
+        left.fill_between(x[ok][order], frame[f"{name}_low"].to_numpy(float)[ok][order],
+                          frame[f"{name}_high"].to_numpy(float)[ok][order], color=colours[name], alpha=0.15, lw=0)
+    for name, style in (("none", "--"), (CLEAN, ":")):
+        y = frame[f"nearest_{name}_mean"].to_numpy(float)
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.any():
+            order = np.argsort(x[ok])
+            left.plot(x[ok][order], y[ok][order], style, color="grey", lw=1.1, label=f"nearest-train ({name})")
+    left.axhline(CHANCE_RAD, color="black", lw=0.8, ls="-.", label=f"chance {CHANCE_RAD:.2f}")
+    left.set_xscale("log")
+    left.set_xlabel("seeing FWHMs across the object")
+    left.set_ylabel("mean angular error (rad)")
+    left.set_title("Pose on each input, by rung", fontsize=9)
+    left.legend(fontsize=7)
+    for method in RECOVERY_ROWS:
+        y = frame[f"mse_fp_{method}"].to_numpy(float)
+        ok = np.isfinite(x) & np.isfinite(y)
+        if ok.any():
+            order = np.argsort(x[ok])
+            right.plot(x[ok][order], y[ok][order], "o-", label=method, lw=1.2, ms=4,
+                       color=colours.get(method, "#ff7f0e"))
+    right.set_xscale("log")
+    right.set_yscale("log")
+    right.set_xlabel("seeing FWHMs across the object")
+    right.set_ylabel("footprint MSE")
+    right.set_title("Recovery on each rung", fontsize=9)
+    if right.lines:
+        right.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def write_ladder_tables(board: str | Path, rungs: list[Rung], seeds: tuple[int, ...]) -> str:
+    """``<board>/<STEM>-ladder.{md,csv,png}``; returns the Markdown."""
+    board = Path(board)
+    frame = ladder_frame(board, rungs)
+    markdown = ladder_markdown(frame, seeds)
+    stem = board / f"{STEM}-ladder"
+    atomic_write(stem.with_suffix(".md"), lambda tmp: tmp.write_text(markdown))
+    atomic_write(stem.with_suffix(".csv"), lambda tmp: frame.to_csv(tmp, index=False))
+    ladder_figure(frame, stem.with_suffix(".png"))
+    return markdown

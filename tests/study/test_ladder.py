@@ -1,0 +1,192 @@
+"""The severity ladder: its specs against an independent computation, shared rotations and
+splits, FWHMs across from the built ePSFs, the gate, and the table's intervals."""
+
+from __future__ import annotations
+
+import json
+import math
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from rsobench.bench.compare import gap_closed, paired_difference
+from rsobench.dataset.generate import resolve_observation, sample_table
+from rsobench.dataset.spec import load_spec
+from rsobench.sim.epsf import kernel_fwhm_px
+from rsobench.study.engine import Sitting, dataset_card
+from rsobench.study.ladder import CLEAN, LADDER_SPECS, RUNGS, Rung, ladder_frame, ladder_stages, write_ladder_tables
+
+REPO = Path(__file__).resolve().parents[2]
+ISS_SPAN_M = math.hypot(109.0, 73.0)     # NASA's published size of the station: 109 m (truss) by 73 m
+
+
+@pytest.fixture(scope="module")
+def specs():
+    return {name: load_spec(REPO / "datasets" / f"{name}.toml") for name in LADDER_SPECS}
+
+
+def _independent_geometry(spec) -> tuple[float, float]:
+    """Range (m) and elevation (deg) from sgp4 and textbook frames: TEME rotated by GMST
+    (IAU 1982) into Earth-fixed axes, the observer on the WGS84 ellipsoid; neither polar
+    motion nor nutation (metres at this range)."""
+    from sgp4.api import Satrec, jday
+
+    when = datetime.fromisoformat(spec.orbit.time.replace("Z", "+00:00")).astimezone(timezone.utc)
+    sat = Satrec.twoline2rv(*spec.orbit.tle)
+    jd, fr = jday(when.year, when.month, when.day, when.hour, when.minute, when.second + when.microsecond / 1e6)
+    error, r_teme, _ = sat.sgp4(jd, fr)
+    assert error == 0
+    t = ((jd - 2451545.0) + fr) / 36525.0
+    gmst = math.radians((67310.54841 + (876600 * 3600 + 8640184.812866) * t + 0.093104 * t**2
+                         - 6.2e-6 * t**3) % 86400 / 240.0)
+    c, s = math.cos(gmst), math.sin(gmst)
+    sat_ecef = np.array([c * r_teme[0] + s * r_teme[1], -s * r_teme[0] + c * r_teme[1], r_teme[2]]) * 1e3
+    a, f = 6378137.0, 1 / 298.257223563
+    lat, lon, h = (math.radians(spec.observer.latitude_deg), math.radians(spec.observer.longitude_deg),
+                   spec.observer.altitude_m)
+    e2 = f * (2 - f)
+    n = a / math.sqrt(1 - e2 * math.sin(lat) ** 2)
+    site = np.array([(n + h) * math.cos(lat) * math.cos(lon), (n + h) * math.cos(lat) * math.sin(lon),
+                     (n * (1 - e2) + h) * math.sin(lat)])
+    up = np.array([math.cos(lat) * math.cos(lon), math.cos(lat) * math.sin(lon), math.sin(lat)])
+    los = sat_ecef - site
+    distance = float(np.linalg.norm(los))
+    return distance, math.degrees(math.asin(float(up @ los) / distance))
+
+
+@pytest.mark.parametrize("name, elevation", [("iss-ladder", 26.2), ("iss-ladder-low", 10.0)])
+def test_each_render_is_where_an_independent_computation_puts_it(specs, name, elevation):
+    spec = specs[name]
+    obs = resolve_observation(spec)
+    distance, independent_elevation = _independent_geometry(spec)
+    assert obs.range_m == pytest.approx(distance, rel=0.02)
+    assert obs.elevation_deg == pytest.approx(independent_elevation, rel=0.02)
+    assert obs.elevation_deg == pytest.approx(elevation, abs=0.1)
+    assert obs.sunlit
+    focal_px = spec.telescope.focal_length_m / (spec.telescope.pixel_pitch_um * 1e-6)
+    # the object's size in pixels, as the manifest computes it from the model's box, against
+    # the station's published size through the telescope's plate scale
+    box = sorted((63.6, 109.31, 74.4))           # the procedural model's bounding box (m), in every manifest
+    assert math.hypot(*box[-2:]) * focal_px / obs.range_m == pytest.approx(ISS_SPAN_M * focal_px / distance,
+                                                                          rel=0.02)
+
+
+def test_the_two_renders_share_rotations_and_splits(specs):
+    tables = []
+    for spec in specs.values():
+        tables.append(sample_table(spec, resolve_observation(spec)).drop_duplicates("sample_id")
+                      .set_index("sample_id"))
+    columns = ["split", "rotation_group", "euler_x", "euler_y", "euler_z", "qw", "qx", "qy", "qz",
+               *(f"r{i}{j}" for i in range(3) for j in range(3))]
+    pd.testing.assert_frame_equal(tables[0][columns], tables[1][columns])
+    assert tables[0].split.value_counts().to_dict() == {"train": 4000, "val": 500, "test": 1000}
+    assert tables[0].range_m.iloc[0] < 0.6 * tables[1].range_m.iloc[0]
+
+
+def test_fwhms_across_come_from_the_built_epsfs(tiny_dataset):
+    card = dataset_card(tiny_dataset)
+    span = card["geometry"]["object_span_px"]
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    assert span == pytest.approx(manifest["geometry"]["object_span_px"])
+    for name, facts in card["conditions"].items():
+        kernel = np.load(tiny_dataset / "psf" / f"{name}.npy")
+        assert facts["fwhm_px"] == pytest.approx(kernel_fwhm_px(kernel), rel=1e-4)   # the header keeps 4 decimals
+        assert facts["fwhms_across"] == pytest.approx(span / kernel_fwhm_px(kernel), rel=1e-4)
+
+
+# ----------------------------------------------------------------------------------------
+# records on a board, made up with known errors
+
+
+def _write_pose(board: Path, relative: str, errors: np.ndarray) -> None:
+    path = board / relative
+    path.parent.mkdir(parents=True, exist_ok=True)
+    results = path.with_suffix(".parquet")
+    pd.DataFrame({"sample_id": np.arange(len(errors)), "angular_error": errors}).to_parquet(results)
+    path.write_text(json.dumps({"record_schema_version": 3, "results_file": results.name, "metrics": {}}))
+
+
+def _rung_with_records(board: Path, rng, none=1.0, clean=0.7, gk=0.85, seeds=3, images=400) -> Rung:
+    rung = Rung("iss-ladder-1.0.0", "r0-50mm")
+    base = rng.gamma(2.0, 0.5, size=images)            # per-image difficulty, shared by every input
+    for name, level in (("none", none), ("gk-tikhonov", gk), (CLEAN, clean)):
+        for seed in range(seeds):
+            relative = f"records/{name}/seed{seed}.json"
+            _write_pose(board, relative, level * base + rng.normal(0, 0.05, images) + 0.02 * seed)
+            rung.pose.setdefault(name, []).append(relative)
+    return rung
+
+
+def _bootstrap_loop(rows: list[np.ndarray], statistic, replicates: int, rng) -> np.ndarray:
+    """A plain loop: images drawn once for all rows, each row's seeds drawn on their own."""
+    n = rows[0].shape[1]
+    out = np.empty(replicates)
+    for b in range(replicates):
+        images = rng.integers(0, n, n)
+        means = [row[rng.integers(0, len(row), len(row))][:, images].mean() for row in rows]
+        out[b] = statistic(*means)
+    return out
+
+
+def test_the_table_headroom_and_gap_closed_match_a_direct_computation(tmp_path):
+    rng = np.random.default_rng(7)
+    rung = _rung_with_records(tmp_path, rng)
+    frame = ladder_frame(tmp_path, [rung])
+    row = frame.iloc[0]
+    m = {name: np.stack([pd.read_parquet((tmp_path / p).with_suffix(".parquet")).angular_error.to_numpy()
+                         for p in rung.pose[name]]) for name in ("none", "gk-tikhonov", CLEAN)}
+    assert row.none_mean == pytest.approx(m["none"].mean())
+    assert row.none_seed_std == pytest.approx(m["none"].mean(axis=1).std(ddof=1))
+    assert row.headroom == pytest.approx(m[CLEAN].mean() - m["none"].mean())
+    direct = paired_difference(m[CLEAN], m["none"])
+    assert (row.headroom_low, row.headroom_high) == pytest.approx((direct.low, direct.high))
+    assert row.headroom_verdict == "helps"
+    share = (m["none"].mean() - m["gk-tikhonov"].mean()) / (m["none"].mean() - m[CLEAN].mean())
+    assert row["gk-tikhonov_gap"] == pytest.approx(share)
+    loop = _bootstrap_loop([m["none"], m["gk-tikhonov"], m[CLEAN]], lambda n, v, c: (n - v) / (n - c), 3000,
+                           np.random.default_rng(1))
+    low, high = np.quantile(loop, [0.025, 0.975])
+    width = high - low
+    assert row["gk-tikhonov_gap_low"] == pytest.approx(low, abs=0.1 * width)
+    assert row["gk-tikhonov_gap_high"] == pytest.approx(high, abs=0.1 * width)
+    assert row["gk-tikhonov_gap_low"] < share < row["gk-tikhonov_gap_high"]
+    loop = _bootstrap_loop([m[CLEAN], m["none"]], lambda c, n: c - n, 3000, np.random.default_rng(2))
+    assert direct.low == pytest.approx(np.quantile(loop, 0.025), abs=0.1 * (direct.high - direct.low))
+
+
+def test_no_headroom_no_gap_and_the_table_files(tmp_path):
+    rung = _rung_with_records(tmp_path, np.random.default_rng(3), none=1.0, clean=1.0, gk=1.0, images=60)
+    markdown = write_ladder_tables(tmp_path, [rung], (0, 1, 2))
+    row = pd.read_csv(tmp_path / "iss-ladder-test-ladder.csv").iloc[0]
+    assert row.headroom_verdict == "no measurable difference"
+    assert "no measurable difference" in markdown and "pending" in markdown    # unet, gk-unet: no records
+    assert (tmp_path / "iss-ladder-test-ladder.png").stat().st_size > 10_000
+    direct = gap_closed(np.ones((2, 5)), np.ones((2, 5)), np.ones((2, 5)))
+    assert math.isnan(direct.share)
+
+
+def test_recovery_pose_stages_join_only_rungs_with_headroom(tmp_path, specs):
+    from rsobench.study.studies import get_study
+
+    sitting = Sitting(get_study("ladder"), tmp_path, tmp_path / "cache", (0, 1, 2))
+    keys = [s.key for s in ladder_stages(sitting, specs)]
+    assert not [k for k in keys if "/gk-tikhonov/" in k and k.startswith("train/")]
+    assert len([k for k in keys if k.startswith("train/") and "/resnet18-svd/none/" in k]) == 3 * len(RUNGS)
+    assert len([k for k in keys if k.startswith("train/") and "/resnet18-svd/clean/" in k]) == 3 * len(LADDER_SPECS)
+    # made-up headroom records on the second rung: clean well below none for every seed
+    stages = {s.key: s for s in ladder_stages(sitting, specs)}
+    rng = np.random.default_rng(0)
+    base = rng.gamma(2.0, 0.5, 1000)
+    for key, stage in stages.items():
+        if key.startswith("train/iss-ladder-1.0.0/r0-50mm/resnet18-svd/none/") or (
+                key.startswith("train/iss-ladder-1.0.0/r0-105mm/resnet18-svd/clean/")):
+            level = 0.6 if "/clean/" in key else 1.0
+            _write_pose(tmp_path, next(o for o in stage.outputs if o.endswith(".json")),
+                        level * base + rng.normal(0, 0.05, 1000))
+    keys = [s.key for s in ladder_stages(sitting, specs)]
+    gated = [k for k in keys if k.startswith("train/") and any(f"/resnet18-svd/{v}" in k for v in
+                                                                ("gk-tikhonov", "unet-cpu", "gk-unet-cpu"))]
+    assert len(gated) == 9 and all(k.startswith("train/iss-ladder-1.0.0/r0-50mm/") for k in gated)

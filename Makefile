@@ -23,10 +23,11 @@ $(STAMP): pyproject.toml
 # 3 pose epochs; the pose table's Epochs column says so), its board in results/leaderboard.
 # make leaderboard: the committed leaderboard/ (3 seeds, the presets' budgets).
 # make transfer: the committed leaderboard/transfer/ (hours on 2 cores).
+# make ladder: the committed leaderboard/ladder/, the severity ladder (many hours: run it in sittings).
 UNTIL ?=
 STUDY_ARGS = $(if $(UNTIL),--until $(UNTIL))
 
-.PHONY: leaderboard transfer
+.PHONY: leaderboard transfer ladder
 
 demo: $(STAMP)
 	$(BIN)/rsobench study run demo --board results/leaderboard --no-progress $(STUDY_ARGS)
@@ -36,6 +37,9 @@ leaderboard: $(STAMP)
 
 transfer: $(STAMP)
 	$(BIN)/rsobench study run transfer --no-progress $(STUDY_ARGS)
+
+ladder: $(STAMP)
+	$(BIN)/rsobench study run ladder --no-progress $(STUDY_ARGS)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

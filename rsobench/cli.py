@@ -263,7 +263,7 @@ def _study(args) -> int:
         raise SpecError("--seeds", args.seeds, "one or more integers >= 0")
     sitting = Sitting(study, Path(args.board or study.board), cache_folder(args.cache),
                       tuple(args.seeds) if args.seeds is not None else study.seeds, args.device,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, borrows=tuple(Path(b) for b in study.borrows))
     if args.action == "plan":
         print(plan_text(study, sitting, plan(study, sitting)))
         return 0

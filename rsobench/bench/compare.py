@@ -98,6 +98,27 @@ def paired_difference(variant: np.ndarray, reference: np.ndarray, replicates: in
                             variant.shape[0], reference.shape[0])
 
 
+def median_difference(variant: np.ndarray, reference: np.ndarray, replicates: int = 2000,
+                      confidence: float = CONFIDENCE, seed: int = SEED) -> PairedDifference:
+    """``median(variant) - median(reference)`` of the errors pooled over seeds and images,
+    with the same two-level bootstrap as :func:`paired_difference` (images drawn once for
+    both rows, each row's seeds on their own)."""
+    variant, reference = np.atleast_2d(variant), np.atleast_2d(reference)
+    if variant.shape[1] != reference.shape[1] or not variant.shape[1]:
+        raise ValueError(f"rows of errors on the same images, got {variant.shape} and {reference.shape}")
+    n = variant.shape[1]
+    rng = np.random.default_rng(seed)
+    stats = np.empty(replicates)
+    for b in range(replicates):
+        images = rng.integers(0, n, n)
+        medians = [np.median(row[rng.integers(0, len(row), len(row))][:, images]) for row in (variant, reference)]
+        stats[b] = medians[0] - medians[1]
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(stats, [alpha, 1 - alpha])
+    return PairedDifference(float(np.median(variant) - np.median(reference)), float(low), float(high), n,
+                            variant.shape[0], reference.shape[0])
+
+
 @dataclass(frozen=True)
 class GapClosed:
     """The share of the ``none - clean`` gap a recovery variant closes:

@@ -24,6 +24,11 @@ of finished stages of the same kind (``<board>/study.json``, written atomically 
 stage), else from 2-core figures. Ctrl-C keeps every finished stage; a training stopped
 half way resumes from its ``last.pt`` in the cache.
 
+A study may borrow from other studies' boards (:attr:`Study.borrows`): a pending stage whose
+every output a borrowed board holds (the same record of the same dataset, method and
+preset) is copied from there instead of run, so two studies that share stages (the main
+leaderboard and the severity ladder's nominal rung) train each model once.
+
 A committed output that is corrupt (not JSON, not a record) or foreign (another dataset
 spec, method or preset than the stage declares) is an error that names the file: nothing
 is overwritten.
@@ -117,13 +122,17 @@ class Stage:
 @dataclass(frozen=True)
 class Study:
     """A named study: its stages, declared by ``stages(sitting)`` (they may depend on the
-    seeds and the device), its default board and seeds, and a description."""
+    seeds and the device), its default board and seeds, and a description. ``borrows``:
+    the boards of other studies (paths as ``board`` gives them) whose outputs this study's
+    stages may copy instead of running: a pending stage whose every output one of them holds,
+    and passes its checks, is copied from there."""
 
     name: str
     description: str
     board: str
     seeds: tuple[int, ...]
     stages: Callable[["Sitting"], list[Stage]]
+    borrows: tuple[str, ...] = ()
 
 
 @dataclass
@@ -138,6 +147,7 @@ class Sitting:
     device: str = "auto"
     progress: bool = True
     echo: Callable[[str], None] = print
+    borrows: tuple[Path, ...] = ()      # the boards the study may copy finished outputs from
 
     @property
     def data(self) -> Path:
@@ -289,6 +299,7 @@ class Status:
     done: bool
     why: str = ""
     seconds: float | None = None        # measured, for a stage this board's ledger has
+    source: Path | None = None          # a borrowed board that holds every output: copied from there
 
 
 @dataclass
@@ -370,12 +381,39 @@ def plan(study: Study, sitting: Sitting, stages: list[Stage] | None = None) -> l
         status = statuses[stage.key]
         if not status.done and stage.needed_by and all(statuses[k].done for k in stage.needed_by if k in statuses):
             status.done, status.why = True, "not needed: every stage that uses it is done"
+    for status in statuses.values():
+        if not status.done and not status.stage.inputs:
+            status.source = _lender(sitting, status.stage)
+            if status.source is not None:
+                status.why = f"its outputs are in {status.source}: copied"
     return [statuses[k] for k in keys]
 
 
-def estimate(stage: Stage, ledger: Ledger) -> float:
+def _lender(sitting: Sitting, stage: Stage) -> Path | None:
+    """The first borrowed board that holds every output of ``stage``, each passing its checks."""
+    for board in sitting.borrows:
+        if board.resolve() != sitting.board.resolve() and all((board / o).is_file() for o in stage.outputs):
+            for relative in stage.outputs:
+                _check_output(board, relative, (stage.expect or {}).get(relative))
+            return board
+    return None
+
+
+def _copy_outputs(stage: Stage, source: Path, board: Path) -> None:
+    """Copy a stage's outputs from a borrowed board, with each record's examples beside it."""
+    for relative in stage.outputs:
+        copy_file(source / relative, board / relative)
+        if relative.startswith("records/") and relative.endswith(".json"):
+            examples = (source / relative).with_name(Path(relative).stem + ".examples.npz")
+            if examples.is_file():
+                copy_file(examples, (board / relative).with_name(examples.name))
+
+
+def estimate(stage: Stage, ledger: Ledger, copied: bool = False) -> float:
     """Seconds a stage should take: its units at the measured rate of its kind, else the
-    2-core figure."""
+    2-core figure (0 for a stage ``copied`` from a borrowed board)."""
+    if copied:
+        return 0.0
     rate = ledger.rate(stage.rate)
     if rate is None:
         rate = RATES.get(stage.rate, RATES.get(stage.kind, 1.0))
@@ -405,9 +443,9 @@ def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
         if s.done:
             state = f"done ({s.why})" if s.why else "done" + (f" in {duration(s.seconds)}" if s.seconds else "")
         else:
-            state = f"pending ({s.why}), ~{duration(estimate(s.stage, ledger))}"
+            state = f"pending ({s.why}), ~{duration(estimate(s.stage, ledger, s.source is not None))}"
         lines.append(f"  {s.stage.kind:8s} {s.stage.what:{width}s} {s.stage.units:>9,} {s.stage.unit:8s} {state}")
-    left = sum(estimate(s.stage, ledger) for s in todo)
+    left = sum(estimate(s.stage, ledger, s.source is not None) for s in todo)
     lines.append(f"  pending: {len(todo)} stages, ~{duration(left)} on this machine (measured rates of finished "
                  "stages, else 2-core figures)")
     return "\n".join(lines)
@@ -436,6 +474,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
     ledger = Ledger(sitting.board, study.name)
     while True:
         todo = [s.stage for s in statuses if not s.done]
+        sources = {s.stage.key: s.source for s in statuses if s.source is not None}
         if not todo:
             break
         again = [s.key for s in todo if s.key in result.ran and not s.inputs]
@@ -446,8 +485,8 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 known = {s.key for s in todo}
                 if any(not s.done and s.stage.key not in known for s in plan(study, sitting)):
                     break
-            expected = estimate(stage, ledger)
-            left = sum(estimate(s, ledger) for s in todo[i - 1:])
+            expected = estimate(stage, ledger, stage.key in sources)
+            left = sum(estimate(s, ledger, s.key in sources) for s in todo[i - 1:])
             if deadline is not None and time.perf_counter() + expected > deadline:
                 result.stopped = True
                 result.left = [s.key for s in todo[i - 1:]]
@@ -456,14 +495,20 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                              f"{len(result.done_before) + len(result.ran)} stages; left: {len(result.left)} "
                              f"(~{duration(left)}). Run the same command again to go on.")
                 for rest in todo[i - 1:]:
-                    sitting.echo(f"  left: {rest.kind:8s} {rest.what} (~{duration(estimate(rest, ledger))})")
+                    sitting.echo(f"  left: {rest.kind:8s} {rest.what} "
+                                 f"(~{duration(estimate(rest, ledger, rest.key in sources))})")
                 result.seconds = time.perf_counter() - start
                 return result
             sitting.echo(f"[{i}/{len(todo)}] {stage.kind}: {stage.what} (~{duration(expected)}; "
                          f"~{duration(left)} left)")
             t0 = time.perf_counter()
             try:
-                facts = stage.run(sitting)
+                if stage.key in sources:
+                    _copy_outputs(stage, sources[stage.key], sitting.board)
+                    facts = {"copied_from": str(sources[stage.key])}
+                    sitting.echo(f"    copied from {sources[stage.key]}")
+                else:
+                    facts = stage.run(sitting)
             except KeyboardInterrupt:
                 sitting.echo(f"interrupted during {stage.key}: {len(result.ran)} stages finished in this sitting "
                              "are kept; run the same command again to finish it")

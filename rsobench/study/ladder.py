@@ -38,7 +38,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..bench.compare import error_matrix, gap_closed, paired_difference, shared_images
+from ..bench.compare import error_matrix, gap_closed, median_difference, paired_difference, shared_images
 from ..figures import new_figure, save_figure
 from ..files import atomic_write
 from ..methods.store import CLEAN
@@ -235,6 +235,13 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
             m = error_matrix(frames, ids) if frames and len(ids) else None
             row[f"nearest_{name}_mean"] = float(m.mean()) if m is not None else math.nan
             row[f"nearest_{name}_median"] = float(np.median(m)) if m is not None else math.nan
+            learned = matrices.get(name)
+            for statistic, compare in (("mean", paired_difference), ("median", median_difference)):
+                d = compare(learned, m) if m is not None and learned is not None else None
+                row[f"learned_vs_lookup_{name}_{statistic}"] = d.mean if d else math.nan
+                row[f"learned_vs_lookup_{name}_{statistic}_low"] = d.low if d else math.nan
+                row[f"learned_vs_lookup_{name}_{statistic}_high"] = d.high if d else math.nan
+                row[f"learned_vs_lookup_{name}_{statistic}_verdict"] = d.verdict if d else "pending"
         row["images"] = len(ids)
         if "none" in matrices and CLEAN in matrices:
             d = paired_difference(matrices[CLEAN], matrices["none"])
@@ -312,6 +319,25 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
     for _, row in frame.iterrows():
         cells = [f"{_fmt(row[f'mse_fp_{m}'], '{:.3e}')} ({_fmt(row[f'ssim_fp_{m}'], '{:.4f}')})" for m in RECOVERY_ROWS]
         lines.append(f"| {row.rung} | {_fmt(row.fwhms_across, '{:.1f}')} | " + " | ".join(cells) + " |")
+    lines += ["", "## Learning against lookup", "",
+              f"The pose preset - `nearest-train` (the template lookup of the same input's train split), paired on "
+              "the same test images: on the mean and on the median angular error (rad), with 95% intervals; "
+              "negative: the learned model is better.", "",
+              "| Rung | Input | Preset mean | Lookup mean | Preset - lookup (mean) | Preset median | Lookup median | "
+              "Preset - lookup (median) |", "|---|---|---:|---:|---|---:|---:|---|"]
+    for _, row in frame.iterrows():
+        for name in ("none", CLEAN):
+            cells = []
+            for statistic in ("mean", "median"):
+                key = f"learned_vs_lookup_{name}_{statistic}"
+                verdict = {"helps": "preset better", "hurts": "lookup better"}.get(row[key + "_verdict"],
+                                                                                     row[key + "_verdict"])
+                cells.append(f"{row[key]:+.3f} [{row[key + '_low']:+.3f}, {row[key + '_high']:+.3f}] {verdict}"
+                             if math.isfinite(row[key]) else "pending")
+            lines.append(f"| {row.rung} | {name} | {_fmt(row[f'{name}_mean'], '{:.3f}')} | "
+                         f"{_fmt(row[f'nearest_{name}_mean'], '{:.3f}')} | {cells[0]} | "
+                         f"{_fmt(row[f'{name}_median'], '{:.3f}')} | {_fmt(row[f'nearest_{name}_median'], '{:.3f}')} | "
+                         f"{cells[1]} |")
     lines += ["", f"Seeds: {', '.join(map(str, seeds))}. Recovery variants' pose models run only on rungs whose "
                   "headroom is measured and below 0 (`-` elsewhere). Made by `rsobench study run ladder` from the "
                   "records under `records/`; `docs/studies.md`."]

@@ -362,6 +362,8 @@ def report_stage(inputs: tuple[str, ...], command: Callable[[Sitting], str]) -> 
             entry = ledger.entries.get(s.stage.key)
             seconds = entry["seconds"] if entry else None
             state = duration(seconds) if seconds is not None else ("done" if s.done else "pending")
+            if entry and entry.get("facts", {}).get("copied_from"):
+                state, seconds = f"copied from `{entry['facts']['copied_from']}`", 0.0
             if seconds is None and s.done:
                 seconds = recorded_seconds(sitting.board, s.stage)
                 state = f"{duration(seconds)} (from its records)" if seconds else state

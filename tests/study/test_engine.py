@@ -149,3 +149,25 @@ def test_parse_until():
     for bad in ("", "h", "2x", "-1m"):
         with pytest.raises(SpecError, match="--until"):
             parse_until(bad)
+
+
+def test_a_stage_whose_outputs_a_borrowed_board_holds_is_copied_not_run(tiny_board, tmp_path):
+    board, _, _ = tiny_board
+    lender = shutil.copytree(board, tmp_path / "lender")
+    (lender / "records/iss-tiny-1.0.0/nominal/test/recovery/gk-tikhonov.json").unlink()   # this one must run
+    study = get_study("tiny")
+    lines: list[str] = []
+    sitting = Sitting(study, tmp_path / "board", tmp_path / "cache", study.seeds, "cpu", progress=False,
+                      echo=lines.append, borrows=(lender,))
+    statuses = {s.stage.key: s for s in plan(study, sitting)}
+    assert statuses["restore/iss-tiny-1.0.0/nominal/none"].source == lender
+    assert statuses["restore/iss-tiny-1.0.0/nominal/gk-tikhonov"].source is None
+    shutil.copytree(board.parent / "cache" / "data", tmp_path / "cache" / "data")   # the dataset, for the one run
+    result = run_study(study, sitting)
+    ledger = json.loads((tmp_path / "board" / "study.json").read_text())["stages"]
+    ran = [k for k in result.ran if not ledger[k]["facts"].get("copied_from")]
+    assert ran == ["restore/iss-tiny-1.0.0/nominal/gk-tikhonov", "table/leaderboard", "report/study"]
+    copied = "records/iss-tiny-1.0.0/nominal/test/pose/unet-cpu/resnet18-svd-cpu.json"
+    assert (tmp_path / "board" / copied).read_bytes() == (board / copied).read_bytes()
+    assert "copied from" in (tmp_path / "board" / "STUDY.md").read_text()
+    assert all(s.done for s in plan(study, sitting))

@@ -117,6 +117,9 @@ def _rung_with_records(board: Path, rng, none=1.0, clean=0.7, gk=0.85, seeds=3, 
             relative = f"records/{name}/seed{seed}.json"
             _write_pose(board, relative, level * base + rng.normal(0, 0.05, images) + 0.02 * seed)
             rung.pose.setdefault(name, []).append(relative)
+    relative = "records/none/nearest-train.json"
+    _write_pose(board, relative, 0.9 * base + rng.normal(0, 0.05, images))
+    rung.nearest["none"] = relative
     return rung
 
 
@@ -153,6 +156,11 @@ def test_the_table_headroom_and_gap_closed_match_a_direct_computation(tmp_path):
     assert row["gk-tikhonov_gap_low"] == pytest.approx(low, abs=0.1 * width)
     assert row["gk-tikhonov_gap_high"] == pytest.approx(high, abs=0.1 * width)
     assert row["gk-tikhonov_gap_low"] < share < row["gk-tikhonov_gap_high"]
+    lookup = pd.read_parquet(tmp_path / "records/none/nearest-train.parquet").angular_error.to_numpy()[None]
+    assert row.learned_vs_lookup_none_mean == pytest.approx(m["none"].mean() - lookup.mean())
+    assert row.learned_vs_lookup_none_median == pytest.approx(np.median(m["none"]) - np.median(lookup))
+    assert row.learned_vs_lookup_none_median_low < row.learned_vs_lookup_none_median < \
+        row.learned_vs_lookup_none_median_high
     loop = _bootstrap_loop([m[CLEAN], m["none"]], lambda c, n: c - n, 3000, np.random.default_rng(2))
     assert direct.low == pytest.approx(np.quantile(loop, 0.025), abs=0.1 * (direct.high - direct.low))
 

@@ -27,7 +27,7 @@ $(STAMP): pyproject.toml
 UNTIL ?=
 STUDY_ARGS = $(if $(UNTIL),--until $(UNTIL))
 
-.PHONY: leaderboard transfer ladder
+.PHONY: leaderboard transfer ladder site
 
 demo: $(STAMP)
 	$(BIN)/rsobench study run demo --board results/leaderboard --no-progress $(STUDY_ARGS)
@@ -40,6 +40,10 @@ transfer: $(STAMP)
 
 ladder: $(STAMP)
 	$(BIN)/rsobench study run ladder --no-progress $(STUDY_ARGS)
+
+# make site: the static leaderboard site of every committed board in site/ (open site/index.html)
+site: $(STAMP)
+	$(BIN)/rsobench site --results leaderboard --out site
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -232,6 +232,14 @@ def _leaderboard(args) -> int:
     return 0
 
 
+def _site(args) -> int:
+    from .bench.site import build_site
+
+    out = build_site(args.results, args.out)        # SpecError (exit 2) when there is no board
+    print(f"site in {out}: open {out / 'index.html'} in a browser (no server needed)")
+    return 0
+
+
 def _reproduce(args) -> int:
     from .study.reproduce import PROTOCOL_NAMES, reproduce
 
@@ -480,6 +488,14 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--results", default="results", help="folder of records written by evaluate")
     lb.add_argument("--out", default="leaderboard", help="folder for tables, plots and copied records")
     lb.set_defaults(run=_leaderboard)
+
+    si = sub.add_parser("site", formatter_class=fmt, help="a static leaderboard site built from the boards",
+                        description="Write a self-contained web site (no server, no network) of every board under "
+                                    "--results: sortable tables, figures, dataset cards, one page per entry with "
+                                    "its provenance and per-image results, the studies' reports, how to submit.")
+    si.add_argument("--results", default="leaderboard", help="folder of boards (records/ folders)")
+    si.add_argument("--out", default="site", help="the site's folder (replaced whole)")
+    si.set_defaults(run=_site)
 
     st = sub.add_parser("study", formatter_class=fmt, help="run a study (a declared list of stages) in sittings",
                         description="A study is a named list of stages (dataset, train, restore, evaluate, table, "

@@ -28,6 +28,24 @@ def tiny_dataset(tiny_spec, tmp_path_factory):
     return result.folder
 
 
+@pytest.fixture(scope="session")
+def tiny_board(tiny_dataset, tmp_path_factory):
+    """The ``tiny`` study run once per session, its cache seeded with the session's tiny
+    dataset (the same spec: the engine takes it as its own): (board, cache, result). Tests
+    must not modify it (copy it first)."""
+    from rsobench.study.engine import Sitting, run_study
+    from rsobench.study.studies import get_study
+
+    root = tmp_path_factory.mktemp("study")
+    board, cache = root / "board", root / "cache"
+    shutil.copytree(tiny_dataset, cache / "data" / tiny_dataset.name)
+    shutil.copytree(tiny_dataset.parent / ".cache", cache / "data" / ".cache")
+    study = get_study("tiny")
+    result = run_study(study, Sitting(study, board, cache, study.seeds, "cpu", progress=False, echo=lambda _: None))
+    assert result.ran and not result.done_before
+    return board, cache, result
+
+
 @pytest.fixture
 def tiny_copy(tiny_dataset, tmp_path):
     """A private copy of the tiny dataset that a test may change."""

@@ -29,19 +29,6 @@ def _sitting(board: Path, cache: Path, lines: list | None = None) -> Sitting:
                    echo=(lines.append if lines is not None else lambda _: None))
 
 
-@pytest.fixture(scope="module")
-def tiny_board(tiny_dataset, tmp_path_factory):
-    """The tiny study run once, its cache seeded with the session's tiny dataset (the same
-    spec: the engine takes it as its own)."""
-    root = tmp_path_factory.mktemp("study")
-    board, cache = root / "board", root / "cache"
-    shutil.copytree(tiny_dataset, cache / "data" / tiny_dataset.name)
-    shutil.copytree(tiny_dataset.parent / ".cache", cache / "data" / ".cache")
-    result = run_study(get_study("tiny"), _sitting(board, cache))
-    assert result.ran and not result.done_before
-    return board, cache, result
-
-
 def test_every_stage_leaves_its_outputs_and_the_tables_come_from_them(tiny_board):
     board, _, result = tiny_board
     import pandas as pd

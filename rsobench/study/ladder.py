@@ -43,6 +43,7 @@ from ..figures import new_figure, save_figure
 from ..files import atomic_write
 from ..methods.store import CLEAN
 from .engine import DATASET_CARDS, Sitting, Stage
+from .headroom import headroom, load_errors, measurably_helps
 from .protocols import UNETS
 from .stages import (control_stage, dataset_stage, first_condition, pose_stage, record_inputs, report_stage,
                      restore_stage, unet_checkpoint, unet_score_stage, unet_train_stage)
@@ -80,30 +81,6 @@ class Rung:
 
 def _json(outputs: tuple[str, ...]) -> str:
     return next(o for o in outputs if o.endswith(".json"))
-
-
-def _load_errors(board: Path, paths: list[str]) -> list[pd.DataFrame] | None:
-    """The per-sample results of records (None unless every one is in the board)."""
-    import json
-
-    frames = []
-    for relative in paths:
-        record_file = board / relative
-        if not record_file.is_file():
-            return None
-        record = json.loads(record_file.read_text())
-        frames.append(pd.read_parquet(record_file.with_name(record["results_file"])))
-    return frames
-
-
-def headroom(board: Path, rung: Rung):
-    """``clean - none`` of the pose preset on a rung (a :class:`PairedDifference`), or None
-    while any of its records is missing."""
-    none, clean = (_load_errors(board, rung.pose.get(i, [])) for i in ("none", CLEAN))
-    if not none or not clean:
-        return None
-    ids = shared_images(none, clean)
-    return paired_difference(error_matrix(clean, ids), error_matrix(none, ids))
 
 
 def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = POSE_SAMPLES,
@@ -150,7 +127,7 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
             recovery.append(stage)
             users[method].append(stage.key)
             rung.recovery[method] = _json(stage.outputs)
-        if _measurably_helps(headroom(sitting.board, rung)):
+        if measurably_helps(headroom(sitting.board, rung.pose.get("none", []), rung.pose.get(CLEAN, []))):
             for variant in VARIANTS:
                 params = {"checkpoint": checkpoints[variant]} if variant in UNETS else {}
                 for seed in seeds:
@@ -177,10 +154,6 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
                   inputs=inputs)
     return (datasets + controls + screen + trains + recovery + gated
             + [stage, report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")])
-
-
-def _measurably_helps(difference) -> bool:
-    return difference is not None and difference.verdict == "helps"
 
 
 # ----------------------------------------------------------------------------------------
@@ -217,7 +190,7 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
                "fwhm_arcsec": facts.get("fwhm_arcsec") or math.nan,
                "fwhm_arcsec_spec": facts.get("psf_fwhm_arcsec") or math.nan,
                "object_px": geo.get("object_span_px", math.nan), "fwhms_across": facts.get("fwhms_across") or math.nan}
-        errors = {i: _load_errors(board, rung.pose[i]) for i in INPUTS if rung.pose.get(i)}
+        errors = {i: load_errors(board, rung.pose[i]) for i in INPUTS if rung.pose.get(i)}
         errors = {i: e for i, e in errors.items() if e}
         ids = shared_images(*errors.values()) if errors else np.array([], dtype=np.int64)
         matrices = {i: error_matrix(e, ids) for i, e in errors.items()} if len(ids) else {}
@@ -231,7 +204,7 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
             row[f"{name}_low"] = interval.low if interval else math.nan
             row[f"{name}_high"] = interval.high if interval else math.nan
         for name in ("none", CLEAN):
-            frames = _load_errors(board, [rung.nearest[name]]) if name in rung.nearest else None
+            frames = load_errors(board, [rung.nearest[name]]) if name in rung.nearest else None
             m = error_matrix(frames, ids) if frames and len(ids) else None
             row[f"nearest_{name}_mean"] = float(m.mean()) if m is not None else math.nan
             row[f"nearest_{name}_median"] = float(np.median(m)) if m is not None else math.nan

@@ -12,9 +12,11 @@ generator renders once and the second dataset reuses the frames):
   paper's iteration counts, the observer's noise estimate.
 
 Stages, each a function of the library, in the order their inputs need: the dataset; the
-classical recovery rows on the test split; the U-Nets trained and scored; for each pose
-input (``none``, ``gk-tikhonov``, ``gk-unet``, ``unet`` and the clean oracle) the CPU pose
-recipe trained and scored per seed and ``nearest-train``; the representation ablation
+classical recovery rows on the test split; the U-Nets trained and scored; for ``none`` and
+the clean oracle the CPU pose recipe trained and scored per seed and ``nearest-train``;
+then for each recovery variant (``gk-tikhonov``, ``gk-unet``, ``unet``) the same with every
+seed where the clean oracle is measurably better than ``none`` (:mod:`rsobench.study.headroom`),
+else with seed 0 alone (the claims that recovery helps pose are then not testable); the representation ablation
 (``rotation = euler``, for the paper's suspicion about Euler angles) and the learning
 curve (nested train subsets, :func:`rsobench.dataset.layout.nested_subset`, on ``none``
 and the best recovery variant) on the grouped protocol; ``random``; then the leaderboard
@@ -44,7 +46,11 @@ from typing import Callable
 
 from ..errors import SpecError
 from .engine import Ledger, Sitting, Stage, Study, StudyResult, cache_folder, plan, plan_text, run_study
+from ..methods.store import CLEAN
+from .headroom import headroom, measurably_helps
 from .protocols import CLASSICAL, PAPER_POSE_METHOD, POSE_INPUTS, POSE_METHOD, PROTOCOL_NAMES, PROTOCOLS, UNETS
+
+VARIANTS = tuple(v for v in POSE_INPUTS if v not in ("none", CLEAN))     # the recovery variants of Tables 2-3
 from .stages import (RECORDS, control_stage, dataset_stage, first_condition, frames, pose_stage, record_inputs,
                      restore_stage, split_size, unet_checkpoint, unet_score_stage, unet_train_stage)
 
@@ -125,12 +131,14 @@ class PaperPlan:
                     inputs[method] = {"checkpoint": checkpoint}
 
         def pose_rows(variant: str, params: dict | None = None, nearest: bool = True, model: str | None = None,
-                      method: str = POSE_METHOD) -> None:
+                      method: str = POSE_METHOD, seeds: tuple[int, ...] | None = None) -> list[str]:
             used = users.get(inputs[variant].get("checkpoint"))
             samples = self.pose_samples if method == POSE_METHOD else None
-            for seed in self.seeds:
+            records = []
+            for seed in self.seeds if seeds is None else seeds:
                 rows.append(pose_stage(spec, variant, inputs[variant], seed, None, noise=noise, params=params,
                                        method=method, samples=samples, model=model))
+                records.append(next(o for o in rows[-1].outputs if o.endswith(".json")))
                 if used is not None:
                     used.append(rows[-1].key)
             if nearest:
@@ -138,9 +146,18 @@ class PaperPlan:
                 rows.append(control_stage(spec, "nearest-train", variant, inputs[variant], subset, noise=noise))
                 if used is not None:
                     used.append(rows[-1].key)
+            return records
 
-        for variant in POSE_INPUTS:
-            pose_rows(variant)
+        # headroom first: the recovery variants get every seed only where clean - none is
+        # measurably below 0 (else recovery's help for pose is not testable: 1 seed, for Tables 2-3)
+        testable = measurably_helps(headroom(sitting.board, pose_rows("none"), pose_rows(CLEAN)))
+        variant_seeds = self.seeds if testable else self.seeds[:1]
+        if not testable and len(self.seeds) > 1:
+            self.not_run.append(f"{protocol}: {POSE_METHOD} on the recovery variants with seeds "
+                                f"{', '.join(map(str, self.seeds[1:]))}: clean - none is not (yet) measurably below "
+                                "0, so whether recovery helps pose is not testable here; seed 0 alone gives Tables 2-3")
+        for variant in VARIANTS:
+            pose_rows(variant, seeds=variant_seeds)
         if protocol == "rsobench":
             pose_rows("none", {"rotation": REPRESENTATION}, nearest=False)
         if resnet50:
@@ -148,7 +165,7 @@ class PaperPlan:
                 pose_rows(variant, nearest=False, method=PAPER_POSE_METHOD)
         rows.append(control_stage(spec, "random", noise=noise))
         if protocol == "rsobench":
-            best = best_variant(sitting.board, spec, self.seeds, inputs, noise)
+            best = best_variant(sitting.board, spec, variant_seeds, inputs, noise)
             sizes = [n for n in self.curve_sizes if n < split_size(spec, "train")]
             for variant in ("none", best):
                 if variant is None:

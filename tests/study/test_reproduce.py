@@ -129,3 +129,37 @@ def test_bad_options_are_refused_before_any_work(tmp_path):
     quick = protocol_spec("paper", 12)
     assert quick.name == "iss-paper-random-grid12" and quick.orientations.steps == (12, 12, 12)
     assert quick.render_sha256() == protocol_spec("rsobench", 12).render_sha256()     # rendered once
+
+
+def test_the_recovery_variants_get_every_seed_only_where_clean_measurably_helps(tmp_path):
+    import json
+
+    import pandas as pd
+
+    from rsobench.study.engine import Sitting
+    from rsobench.study.reproduce import paper_study
+
+    specs = tiny_specs()
+    study, _ = paper_study(specs, (0, 1, 2), False, 16, 16, (), "paper-test", tmp_path)
+    sitting = Sitting(study, tmp_path, tmp_path / "cache", (0, 1, 2))
+
+    def variant_seeds(stages, protocol):
+        ds = specs[protocol].dataset_id
+        return sorted(s.key for s in stages if s.key.startswith(f"train/{ds}/") and "/resnet18-svd/gk-tikhonov" in s.key)
+
+    stages = study.stages(sitting)
+    assert len(variant_seeds(stages, "rsobench")) == 1                  # headroom unknown: seed 0 alone
+    rng = np.random.default_rng(0)
+    base = rng.gamma(2.0, 0.5, 40)
+    for stage in stages:        # made-up records: on rsobench's split clean is well below none for every seed
+        ds = specs["rsobench"].dataset_id
+        for variant, level in (("none", 1.0), ("clean", 0.5)):
+            if stage.key.startswith(f"train/{ds}/") and f"/resnet18-svd/{variant}/" in stage.key \
+                    and "train_samples" not in stage.what and "rotation" not in stage.what:
+                record = tmp_path / next(o for o in stage.outputs if o.endswith(".json"))
+                record.parent.mkdir(parents=True, exist_ok=True)
+                pd.DataFrame({"sample_id": np.arange(40), "angular_error": level * base}).to_parquet(
+                    record.with_suffix(".parquet"))
+                record.write_text(json.dumps({"record_schema_version": 3, "results_file": record.stem + ".parquet"}))
+    stages = study.stages(sitting)
+    assert len(variant_seeds(stages, "rsobench")) == 3 and len(variant_seeds(stages, "paper")) == 1

@@ -14,7 +14,12 @@
   record says ``"oracle": true`` and names no recovery record).
 
 An image whose output is non-finite, of the wrong shape or (pose) not a rotation is a
-failure: ``failed = true`` in its row, no metrics, counted in the record's ``failed``.
+failure: ``failed = true`` in its row with its ``failure`` reason, counted in the record's
+``failed``, and scored at the metric's worst value so that failing never pays
+(:data:`rsobench.bench.metrics.WORST_POSE`: an angular error of pi; recovery:
+:func:`rsobench.bench.metrics.worst_recovery_value`, the worse of no recovery's value on
+that image and the method's own worst row). The record's ``metrics`` count every image;
+``metrics_succeeded`` holds the same summaries over the images that did not fail.
 Summaries say over how many images they were taken (``n``). Methods never read the spec;
 the leaderboard never re-runs a method.
 """
@@ -35,8 +40,8 @@ from ..files import sha256_file, write_npz, write_parquet
 from ..methods.base import method_task
 from ..methods.registry import get_method, method_class
 from ..methods.store import CLEAN, check_run_options, method_label, restored_images, split_rows
-from .metrics import (angular_error, check_rotations, image_metrics, pose_summary, rotation_mse,
-                      speed_orientation_score, summarize)
+from .metrics import (WORST_POSE, angular_error, check_rotations, image_metrics, pose_summary, rotation_mse,
+                      speed_orientation_score, summarize, worst_recovery_value)
 from .records import (load_record, new_record, record_label, record_path, split_dir, trained_elsewhere,
                       write_record)
 
@@ -104,7 +109,7 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, run: dict
     restored = restored_images(folder, method, split, condition, params, out, **run)
     _warn_on_training_split(restored.method, manifest, condition, split)
     clean = load_images(folder, rows.clean_path)
-    table = recovery_results(rows, restored.samples, restored.images, clean)
+    table = recovery_results(rows, restored.samples, restored.images, clean, folder)
 
     trained_in = trained_elsewhere(restored.method, manifest, condition)
     label = record_label(restored.entry["label"], trained_in)
@@ -120,6 +125,7 @@ def _evaluate_recovery(method, dataset, split, condition, params, out, run: dict
         "inputs": {"noise": run["noise"], "kernel": run["kernel"]},
         "execution": _execution(run, restored.computed),
         "metrics": recovery_metrics(table),
+        "metrics_succeeded": recovery_metrics(table[~table.failed.astype(bool)]),
         "samples": len(table),
         "failed": int(table.failed.sum()),
         "discrepancy_not_met": (int((~table.discrepancy_met.astype(bool) & ~table.failed).sum())
@@ -201,6 +207,7 @@ def _evaluate_pose(method, dataset, split, condition, params, out, recovery, rec
         "execution": _execution(run, restored.computed),
         "fit": fitted,
         "metrics": pose_metrics(table),
+        "metrics_succeeded": pose_metrics(table[~failed]),
         "samples": n,
         "failed": int(failed.sum()),
         "seconds_per_image": seconds / max(int(usable.sum()), 1),
@@ -212,18 +219,28 @@ def _evaluate_pose(method, dataset, split, condition, params, out, recovery, rec
 
 
 def recovery_results(rows: pd.DataFrame, samples: pd.DataFrame, images: np.ndarray,
-                     clean: np.ndarray) -> pd.DataFrame:
+                     clean: np.ndarray, folder: Path) -> pd.DataFrame:
     """Per-sample recovery results: ``rows`` (the split's index rows) joined with the
     method's per-sample table ``samples`` (``sample_id``, ``failed`` and its info), and the
-    metrics of each restored image against its clean one (none for a failed image)."""
+    metrics of each restored image against its clean one; a failed image scores each
+    metric's worst value (:func:`rsobench.bench.metrics.worst_recovery_value`, from the
+    degraded images of ``folder``, the dataset)."""
     table = rows[["sample_id", "rotation_group", "noise_scale", "noise_sigma_true"]].copy()
     table = table.merge(samples, on="sample_id", how="left", validate="one_to_one")
-    scores = [image_metrics(est, truth) if not failed else {}
-              for est, truth, failed in zip(images, clean, table.failed)]
+    failed = table.failed.to_numpy(bool)
+    scores = [image_metrics(est, truth) if not bad else {} for est, truth, bad in zip(images, clean, failed)]
     table = pd.concat([table, pd.DataFrame(scores, index=table.index)], axis=1)
     for name in RECOVERY_METRICS:
         if name not in table:
             table[name] = np.nan
+    if failed.any():
+        where = np.flatnonzero(failed)
+        degraded = load_images(folder, rows.degraded_path.iloc[where])
+        nones = [image_metrics(image, clean[k]) for image, k in zip(degraded, where)]
+        own = {name: table[name].to_numpy(np.float64)[~failed] for name in RECOVERY_METRICS}
+        for name in RECOVERY_METRICS:
+            table.loc[table.index[where], name] = [worst_recovery_value(name, own[name], none.get(name, np.nan))
+                                                   for none in nones]
     return table
 
 
@@ -236,7 +253,8 @@ def pose_results(rows: pd.DataFrame, predicted: np.ndarray, failure: np.ndarray)
     """Per-sample pose results: the angular error, rotation-matrix MSE and SPEED+ score of
     each predicted rotation ``predicted`` (N, 3, 3) against the label of record, the labels
     and predictions themselves, and ``failed``/``failure``. ``failure`` holds a reason
-    per sample ("" for none); a prediction that is not a rotation becomes one."""
+    per sample ("" for none); a prediction that is not a rotation becomes one. A failed row
+    scores :data:`rsobench.bench.metrics.WORST_POSE` (its prediction stays in the table)."""
     failure = np.asarray(failure, dtype=object).copy()
     for k in np.flatnonzero(failure == ""):
         try:
@@ -250,7 +268,7 @@ def pose_results(rows: pd.DataFrame, predicted: np.ndarray, failure: np.ndarray)
     table["failed"], table["failure"] = failed, failure.astype(str)
     for name, fn in (("angular_error", angular_error), ("rotation_mse", rotation_mse),
                      ("speed_score", speed_orientation_score)):
-        values = np.full(n, np.nan)
+        values = np.full(n, WORST_POSE[name])          # a failed row counts at the worst value
         if (~failed).any():
             values[~failed] = fn(predicted[~failed], truth[~failed])
         table[name] = values
@@ -294,7 +312,7 @@ def _write_examples(path: Path, table: pd.DataFrame, rows: pd.DataFrame, restore
                     folder: Path) -> None:
     """The best and the worst sample by footprint MSE: degraded, restored and clean."""
     values = table[EXAMPLE_METRIC].to_numpy(np.float64)
-    finite = np.flatnonzero(np.isfinite(values))
+    finite = np.flatnonzero(np.isfinite(values) & ~table.failed.to_numpy(bool))     # a failed row has no image
     if not len(finite):
         return
     picks = {"best": finite[np.argmin(values[finite])], "worst": finite[np.argmax(values[finite])]}

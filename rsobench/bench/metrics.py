@@ -24,6 +24,8 @@ scores, errors below the label precision counted as 0.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.ndimage import binary_dilation
 from skimage.metrics import structural_similarity
@@ -152,6 +154,27 @@ def speed_orientation_score(predicted, truth) -> np.ndarray:
     SPEED score without the threshold is :func:`angular_error`)."""
     error = angular_error(predicted, truth)
     return np.where(np.degrees(error) < SPEED_PRECISION_DEG, 0.0, error)
+
+
+# The worst value a pose metric can take: what a failed or missing row counts as in every
+# figure that ranks (docs/metrics.md). Two rotations a half-turn apart: angle pi, and
+# ||R1 - R2||_F^2 = 2 (3 - tr(R1^T R2)) = 8, a mean over the 9 entries of 8/9.
+WORST_POSE = {"angular_error": math.pi, "rotation_mse": 8.0 / 9.0, "speed_score": math.pi}
+# Recovery metrics where a higher value is worse (the others, PSNR and SSIM, the opposite).
+HIGHER_IS_WORSE = ("mse", "mse_footprint")
+
+
+def worst_recovery_value(metric: str, method_values: np.ndarray, none_value: float) -> float:
+    """What a failed recovery row counts as for ``metric``: the worse of ``none``'s value on
+    that image (no recovery: the degraded image itself) and the method's own worst row
+    (``method_values``, its successful rows); ``none``'s alone where it has none. (The
+    worst of the method's rows and ``none``'s value together: no better than either.)"""
+    values = np.asarray(method_values, dtype=np.float64)
+    candidates = np.append(values[np.isfinite(values)], none_value)
+    candidates = candidates[np.isfinite(candidates)]
+    if not len(candidates):
+        return float("nan")
+    return float(candidates.max() if metric in HIGHER_IS_WORSE else candidates.min())
 
 
 def pose_summary(errors) -> dict[str, float]:

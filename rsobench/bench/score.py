@@ -13,18 +13,25 @@ within :data:`QUATERNION_TOL` of 1 is normalised, another is a failed row); or
 ``euler_x, euler_y, euler_z`` (the dataset's Euler convention: ``R = camera_rotation_world
 @ from_euler('xyz', euler)``). Or a SPEED+ label file as ``rsobench export --format
 speedplus`` writes it (a JSON list of ``filename`` ``img<sample_id>.png`` and
-``q_vbs2tango`` or ``q_vbs2tango_true``). A matrix that is not a rotation (orthonormal and
-det +1 within the metrics' tolerance) is a failed row with its reason.
+``q_vbs2tango`` or ``q_vbs2tango_true``).
+
+One rule for what a row holds, whatever form it came in: a row that is not a rotation (NaN
+or infinite values, a zero or far-from-unit quaternion, a matrix that is not orthonormal
+with det +1 within the metrics' tolerance) is a failed row with its reason, and a failed or
+missing row is scored at the metric's worst value (an angular error of pi), as a built-in
+method's is (:mod:`rsobench.bench.evaluate`): leaving out or spoiling the hardest images
+never improves a score.
 
 Recovery predictions: a folder of ``<sample_id>.npy``, ``.fits`` or 16-bit ``.png``
 images on the photometric scale (a PNG holds ``round(65535 * value)``, as ``rsobench
 export`` writes it), or one ``images.npy`` (N, H, W) with ``sample_ids.npy`` (N,). A
-non-finite image is a failed row.
+non-finite image is a failed row, scored at the worse of no recovery's value on that image
+and the submission's own worst row.
 
-Refused, with a one-line error (exit 2 in the CLI) and nothing written: a sample id that
-is not in the dataset or is in another split, a duplicate, a missing sample (unless
-``allow_missing``: then a failed row "missing"), a file of the wrong shape or columns,
-NaN in a rotation.
+Refused, with a one-line error (exit 2 in the CLI) and nothing written: a problem of the
+file, not of a row: a sample id that is not in the dataset or is in another split, a
+duplicate, a missing sample (unless ``allow_missing``: then a failed row "missing"), a file
+of the wrong shape or columns.
 """
 
 from __future__ import annotations
@@ -128,15 +135,17 @@ def score(dataset: str | Path, predictions: str | Path, task: str = "pose", spli
             images[position] = np.stack(values)
         samples = pd.DataFrame({"sample_id": rows.sample_id, "failed": full_failure != "",
                                 "failure": full_failure.astype(str)})
-        table = recovery_results(rows, samples, images, clean)
+        table = recovery_results(rows, samples, images, clean, folder)
         metrics = recovery_metrics(table)
+    succeeded = table[~table.failed.astype(bool)]
     record_file = record_path(out, manifest["dataset_id"], condition, split, task, label,
                               SUBMITTED if task == "pose" else None)
     samples_path = record_file.with_suffix(".parquet")
     write_parquet(samples_path, table)
     record = new_record(manifest, condition, split, task, SUBMITTED, label, method)
     record["method"].update({"kind": SUBMITTED, "class": None})
-    record.update({"metrics": metrics, "samples": n, "failed": int(table.failed.sum()), "missing": len(missing),
+    record.update({"metrics": metrics, "metrics_succeeded": (pose_metrics if task == "pose" else recovery_metrics)(
+                       succeeded), "samples": n, "failed": int(table.failed.sum()), "missing": len(missing),
                    "seconds_per_image": 0.0, "wall_seconds": time.perf_counter() - wall,
                    "inputs": {"noise": None, "kernel": None}, "results_file": samples_path.name})
     if task == "pose":
@@ -190,40 +199,47 @@ def _read_pose(path: Path, manifest: dict) -> tuple[np.ndarray, np.ndarray, np.n
             "exactly one rotation form: r00..r22, or qw,qx,qy,qz, or euler_x,euler_y,euler_z")
     ids = table.sample_id.to_numpy()
     require(np.isfinite(ids.astype(float)).all(), "sample_id", "NaN", "integer sample ids")
-    failure = np.full(len(table), "", dtype=object)
     if forms[0] == "matrix":
-        values = _finite(table[ROTATION_COLUMNS]).reshape(-1, 3, 3)
+        values, failure = _finite(table[ROTATION_COLUMNS])
+        values = values.reshape(-1, 3, 3)
     elif forms[0] == "quaternion":
-        values, failure = _from_quaternions(_finite(table[QUATERNION_COLUMNS]))
+        values, failure = _from_quaternions(*_finite(table[QUATERNION_COLUMNS]))
     else:
         from scipy.spatial.transform import Rotation
 
+        angles, failure = _finite(table[EULER_COLUMNS])
         camera = np.asarray(manifest["camera_rotation_world"], dtype=np.float64)
-        values = camera @ Rotation.from_euler("xyz", _finite(table[EULER_COLUMNS])).as_matrix()
+        values = np.full((len(angles), 3, 3), np.nan)
+        ok = failure == ""
+        if ok.any():
+            values[ok] = camera @ Rotation.from_euler("xyz", angles[ok]).as_matrix()
     return ids, values, failure
 
 
-def _finite(columns: pd.DataFrame) -> np.ndarray:
+def _finite(columns: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The columns' values and a failure reason per row: "non-finite values" where a value
+    is NaN or infinite ("" elsewhere)."""
     values = columns.to_numpy(np.float64)
     bad = ~np.isfinite(values).all(axis=1)
-    require(not bad.any(), "PREDICTIONS", f"NaN or infinite rotation in {int(bad.sum())} rows (first: row "
-            f"{int(np.argmax(bad))})", "finite rotations in every row")
-    return values
+    return values, np.where(bad, "non-finite values", "").astype(object)
 
 
-def _from_quaternions(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotation matrices of scalar-first quaternions; a norm more than QUATERNION_TOL from 1
-    is a failure (its matrix left NaN)."""
+def _from_quaternions(q: np.ndarray, failure: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation matrices of scalar-first quaternions; a row that already failed (``failure``)
+    or whose norm is more than QUATERNION_TOL from 1 (a zero quaternion among them) is a
+    failure (its matrix left NaN)."""
     from scipy.spatial.transform import Rotation
 
-    norms = np.linalg.norm(q, axis=1)
-    ok = np.abs(norms - 1) <= QUATERNION_TOL
-    failure = np.where(ok, "", [f"quaternion norm {v:.6f} (allowed 1 +- {QUATERNION_TOL:g})" for v in norms])
+    failure = np.asarray(failure, dtype=object).copy()
+    norms = np.linalg.norm(np.where(np.isfinite(q), q, 0.0), axis=1)
+    off = (failure == "") & (np.abs(norms - 1) > QUATERNION_TOL)
+    failure[off] = [f"quaternion norm {v:.6f} (allowed 1 +- {QUATERNION_TOL:g})" for v in norms[off]]
+    ok = failure == ""
     matrices = np.full((len(q), 3, 3), np.nan)
     if ok.any():
         unit = q[ok] / norms[ok, None]
         matrices[ok] = Rotation.from_quat(unit[:, [1, 2, 3, 0]]).as_matrix()
-    return matrices, failure.astype(object)
+    return matrices, failure
 
 
 def _read_speedplus(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -241,7 +257,7 @@ def _read_speedplus(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         require(isinstance(q, list) and len(q) == 4, "q_vbs2tango", q, "a list of 4 numbers (qw, qx, qy, qz)")
         ids.append(int(match.group(1)))
         quaternions.append(q)
-    values, failure = _from_quaternions(_finite(pd.DataFrame(quaternions, dtype=np.float64)))
+    values, failure = _from_quaternions(*_finite(pd.DataFrame(quaternions, dtype=np.float64)))
     return np.array(ids, dtype=np.int64), values, failure
 
 

@@ -321,6 +321,12 @@ def _entry_page(board: Board, entry: Entry, out: Path) -> None:
                           f"{_e(_format(v.get('mean')))}</td><td>{_e(_format(v.get('median')))}</td>"
                           f"<td>{_e(_format(v.get('std')))}</td></tr>"
                           for k, v in metrics.items() if isinstance(v, dict))
+    succeeded = entry.record.get("metrics_succeeded") or {}
+    if entry.record.get("failed") and succeeded:
+        metric_rows += "".join(f"<tr><td>{_e(k)} (the images that did not fail)</td>"
+                               f"<td data-value=\"{_e(_number(v.get('mean')) or '')}\">{_e(_format(v.get('mean')))}</td>"
+                               f"<td>{_e(_format(v.get('median')))}</td><td>{_e(_format(v.get('std')))}</td></tr>"
+                               for k, v in succeeded.items() if isinstance(v, dict))
     body = [f"<p class=\"note\">Board <a href=\"../index.html\">{_e(board.title)}</a>; record "
             f"<code>{_e(entry.relative)}</code>.</p>", "<h2>Provenance</h2>",
             "<table class=\"sortable\"><thead><tr><th>field</th><th>value</th></tr></thead><tbody>"

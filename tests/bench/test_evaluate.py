@@ -143,13 +143,22 @@ def test_store_is_reused_and_recomputed_when_damaged(tiny_dataset, tmp_path):
     assert repaired.computed and repaired.sha256 == first.sha256   # deterministic: the same images again
 
 
-def test_failures_are_counted_not_averaged_away(tiny_dataset, tmp_path):
+def test_failures_are_counted_and_scored_at_the_worst_value(tiny_dataset, tmp_path):
     result = evaluate("test_evaluate:FailsOnBright", tiny_dataset, split="test", out=tmp_path, progress=False)
     samples = pd.read_parquet(result.samples_path)
     assert result.record["failed"] == int(samples.hard.sum()) == 4
-    assert (samples.failed == samples.hard).all() and samples.mse[samples.failed].isna().all()
-    assert result.record["metrics"]["mse"]["n"] == 4
+    assert (samples.failed == samples.hard).all()
     assert samples.failure[samples.failed].str.contains("non-finite").all()
+    none = pd.read_parquet(evaluate("none", tiny_dataset, split="test", out=tmp_path, progress=False).samples_path)
+    none = none.set_index("sample_id").loc[samples.sample_id]
+    ok, bad = ~samples.failed.to_numpy(), samples.failed.to_numpy()
+    for metric, worse in (("mse", np.maximum), ("mse_footprint", np.maximum), ("psnr", np.minimum),
+                          ("ssim_footprint", np.minimum)):
+        own_worst = samples[metric][ok].max() if worse is np.maximum else samples[metric][ok].min()
+        expected = worse(none[metric].to_numpy()[bad], own_worst)       # the worse of none's and its own worst row
+        np.testing.assert_allclose(samples[metric].to_numpy()[bad], expected)
+    assert result.record["metrics"]["mse"]["n"] == 8 and result.record["metrics_succeeded"]["mse"]["n"] == 4
+    assert result.record["metrics"]["mse"]["mean"] >= result.record["metrics_succeeded"]["mse"]["mean"]
 
 
 def test_user_recovery_returning_a_plain_array(tiny_dataset, tmp_path):
@@ -181,7 +190,7 @@ def test_pose_on_a_recovery_names_its_upstream_record(tiny_dataset, tmp_path):
 def test_pose_outputs_that_are_not_rotations_fail(tiny_dataset, tmp_path):
     result = evaluate("test_evaluate:Shear", tiny_dataset, split="test", out=tmp_path, progress=False)
     samples = pd.read_parquet(result.samples_path)
-    assert result.record["failed"] == 4 and samples.angular_error[samples.failed].isna().all()
+    assert result.record["failed"] == 4 and (samples.angular_error[samples.failed] == np.pi).all()
     assert samples.failure[samples.failed].str.contains("not a rotation").all()
     with pytest.raises(SpecError, match="--recovery = 'gk-tikhonov': only with a pose method"):
         evaluate("none", tiny_dataset, out=tmp_path, recovery="gk-tikhonov", progress=False)
@@ -330,9 +339,11 @@ class TwoByTwo:
 def test_methods_that_return_the_wrong_shape_fail_every_image(tiny_dataset, tmp_path):
     recovery = evaluate("test_evaluate:Cropped", tiny_dataset, split="test", out=tmp_path, progress=False)
     samples = pd.read_parquet(recovery.samples_path)
-    assert recovery.record["failed"] == 8 and samples.failed.all() and samples.mse.isna().all()
+    assert recovery.record["failed"] == 8 and samples.failed.all()
     assert (samples.failure == "output shape (8, 134, 240), expected (8, 135, 240)").all()
-    assert recovery.record["metrics"]["mse"]["n"] == 0
+    none = pd.read_parquet(evaluate("none", tiny_dataset, split="test", out=tmp_path, progress=False).samples_path)
+    np.testing.assert_allclose(samples.mse, none.set_index("sample_id").loc[samples.sample_id].mse)   # none's
+    assert recovery.record["metrics_succeeded"]["mse"]["n"] == 0
     pose = evaluate("test_evaluate:TwoByTwo", tiny_dataset, split="test", out=tmp_path, progress=False)
     samples = pd.read_parquet(pose.samples_path)
     assert pose.record["failed"] == 8

@@ -148,6 +148,8 @@ class Sitting:
     progress: bool = True
     echo: Callable[[str], None] = print
     borrows: tuple[Path, ...] = ()      # the boards the study may copy finished outputs from
+    reused: bool = field(default=False, init=False)     # the running stage found its work done in the cache
+                                                        # (its time is then left out of the rates)
 
     @property
     def data(self) -> Path:
@@ -192,6 +194,7 @@ class Sitting:
             how = f"trained {result.epochs} epochs (no run in the cache)"
         elif result.resumed_from >= result.epochs:
             how = "found finished in the cache"
+            self.reused = True
         else:
             how = f"resumed from the cache at epoch {result.resumed_from} of {result.epochs}"
         self.echo(f"    {result.folder.name}: {how}")
@@ -285,8 +288,10 @@ class Ledger:
         write_json(self.path, {"study": self.study, "stages": dict(sorted(self.entries.items()))})
 
     def rate(self, name: str) -> float | None:
-        """Measured seconds per unit of the finished stages of rate ``name``."""
-        done = [e for e in self.entries.values() if e.get("rate") == name and e.get("units")]
+        """Measured seconds per unit of the finished stages of rate ``name`` that did their
+        work (not those that found it in the cache or copied it from a borrowed board)."""
+        done = [e for e in self.entries.values() if e.get("rate") == name and e.get("units")
+                and not (e.get("facts") or {}).get("from_cache") and not (e.get("facts") or {}).get("copied_from")]
         units = sum(e["units"] for e in done)
         return sum(e["seconds"] for e in done) / units if units else None
 
@@ -508,7 +513,10 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                     facts = {"copied_from": str(sources[stage.key])}
                     sitting.echo(f"    copied from {sources[stage.key]}")
                 else:
+                    sitting.reused = False
                     facts = stage.run(sitting)
+                    if sitting.reused:
+                        facts = {**(facts if isinstance(facts, dict) else {}), "from_cache": True}
             except KeyboardInterrupt:
                 sitting.echo(f"interrupted during {stage.key}: {len(result.ran)} stages finished in this sitting "
                              "are kept; run the same command again to finish it")

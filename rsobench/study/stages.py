@@ -90,6 +90,9 @@ def dataset_stage(spec, needed_by: tuple[str, ...], renders_shared: bool = False
     card = f"{DATASET_CARDS}/{spec.dataset_id}.json"
 
     def run(sitting: Sitting) -> None:
+        from ..dataset.generate import dataset_folder
+
+        sitting.reused = (dataset_folder(spec, sitting.data) / "manifest.json").is_file()
         folder = sitting.dataset(spec)
         write_json(sitting.board / card, dataset_card(folder))
 

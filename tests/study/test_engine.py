@@ -158,3 +158,18 @@ def test_a_stage_whose_outputs_a_borrowed_board_holds_is_copied_not_run(tiny_boa
     assert (tmp_path / "board" / copied).read_bytes() == (board / copied).read_bytes()
     assert "copied from" in (tmp_path / "board" / "STUDY.md").read_text()
     assert all(s.done for s in plan(study, sitting))
+
+
+def test_a_stage_that_found_its_work_in_the_cache_is_left_out_of_the_rates(tiny_board, tmp_path):
+    from rsobench.dataset.spec import find_spec, load_spec
+    from rsobench.study.stages import dataset_stage
+
+    _, cache, _ = tiny_board
+    spec = load_spec(find_spec("iss-tiny"))
+    study = Study("cards", "a dataset found in the cache", "unused", (0,),
+                  lambda sitting: [dataset_stage(spec, needed_by=())])
+    board = tmp_path / "board"
+    run_study(study, Sitting(study, board, cache, (0,), "cpu", progress=False, echo=lambda _: None))
+    entry = json.loads((board / "study.json").read_text())["stages"]["dataset/iss-tiny-1.0.0"]
+    assert entry["facts"] == {"from_cache": True}
+    assert engine.Ledger(board, "cards").rate("render") is None           # ~0 s for 32 frames is not a rate

@@ -100,12 +100,13 @@ class Board:
 
 
 def _is_board(folder: Path) -> bool:
-    return (folder / "records").is_dir() or (folder / "STUDY.md").is_file() or (folder / "REPORT.md").is_file()
+    return ((folder / "records").is_dir() or (folder / "STUDY.md").is_file() or (folder / "REPORT.md").is_file()
+            or any(folder.glob("*.csv")))
 
 
 def find_boards(results: Path) -> list[Board]:
-    """``results`` and its subfolders that are boards (a ``records/`` folder, a ``STUDY.md``
-    or a ``REPORT.md``), the main board first."""
+    """``results`` and its subfolders that are boards (a ``records/`` folder, a ``STUDY.md``,
+    a ``REPORT.md`` or a table), the main board first."""
     boards = [Board(results, "main")] if _is_board(results) else []
     for folder in sorted(p for p in results.rglob("*") if p.is_dir() and p != results and _is_board(p)):
         if {"records", "datasets", "checkpoints"} & set(folder.relative_to(results).parts):

@@ -360,6 +360,13 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     right.set_title("Recovery on each rung", fontsize=9)
     if right.lines:
         right.legend(fontsize=7)
+    from matplotlib.ticker import FuncFormatter
+
+    for ax in (left, right):
+        ax.set_xticks([t for t in (3, 4, 6, 8, 12, 16, 24, 32) if np.nanmin(x) * 0.8 <= t <= np.nanmax(x) * 1.25]
+                      if np.isfinite(x).any() else [])
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
     fig.tight_layout()
     save_figure(fig, path)
 

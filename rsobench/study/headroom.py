@@ -17,14 +17,16 @@ import pandas as pd
 from ..bench.compare import PairedDifference, error_matrix, paired_difference, shared_images
 
 
-def load_errors(board: Path, paths: list[str]) -> list[pd.DataFrame] | None:
+def load_errors(board: Path, paths: list[str], every: bool = True) -> list[pd.DataFrame] | None:
     """The per-sample results of records (board-relative paths of their JSON files); None
-    unless every one is in the board."""
+    unless every one is in the board (``every``), else those that are (maybe none)."""
     frames = []
     for relative in paths:
         record_file = board / relative
         if not record_file.is_file():
-            return None
+            if every:
+                return None
+            continue
         record = json.loads(record_file.read_text())
         frames.append(pd.read_parquet(record_file.with_name(record["results_file"])))
     return frames

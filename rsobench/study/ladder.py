@@ -190,9 +190,12 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
                "fwhm_arcsec": facts.get("fwhm_arcsec") or math.nan,
                "fwhm_arcsec_spec": facts.get("psf_fwhm_arcsec") or math.nan,
                "object_px": geo.get("object_span_px", math.nan), "fwhms_across": facts.get("fwhms_across") or math.nan}
-        errors = {i: load_errors(board, rung.pose[i]) for i in INPUTS if rung.pose.get(i)}
-        errors = {i: e for i, e in errors.items() if e}
-        ids = shared_images(*errors.values()) if errors else np.array([], dtype=np.int64)
+        errors = {i: load_errors(board, rung.pose[i], every=False) for i in INPUTS if rung.pose.get(i)}
+        errors = {i: e for i, e in errors.items() if e}          # the seeds in the board so far
+        lookups = {i: load_errors(board, [rung.nearest[i]], every=False) for i in rung.nearest}
+        lookups = {i: e for i, e in lookups.items() if e}
+        found = [*errors.values(), *lookups.values()]
+        ids = shared_images(*found) if found else np.array([], dtype=np.int64)
         matrices = {i: error_matrix(e, ids) for i, e in errors.items()} if len(ids) else {}
         for name in INPUTS:
             m = matrices.get(name)
@@ -204,7 +207,7 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
             row[f"{name}_low"] = interval.low if interval else math.nan
             row[f"{name}_high"] = interval.high if interval else math.nan
         for name in ("none", CLEAN):
-            frames = load_errors(board, [rung.nearest[name]]) if name in rung.nearest else None
+            frames = lookups.get(name)
             m = error_matrix(frames, ids) if frames and len(ids) else None
             row[f"nearest_{name}_mean"] = float(m.mean()) if m is not None else math.nan
             row[f"nearest_{name}_median"] = float(np.median(m)) if m is not None else math.nan

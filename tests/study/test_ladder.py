@@ -198,3 +198,12 @@ def test_recovery_pose_stages_join_only_rungs_with_headroom(tmp_path, specs):
     gated = [k for k in keys if k.startswith("train/") and any(f"/resnet18-svd/{v}" in k for v in
                                                                 ("gk-tikhonov", "unet-cpu", "gk-unet-cpu"))]
     assert len(gated) == 9 and all(k.startswith("train/iss-ladder-1.0.0/r0-50mm/") for k in gated)
+
+
+def test_the_table_shows_the_seeds_in_the_board_so_far(tmp_path):
+    rung = _rung_with_records(tmp_path, np.random.default_rng(5), images=50)
+    for relative in rung.pose["none"][1:] + rung.pose[CLEAN][2:]:          # seed 0 of none, seeds 0-1 of clean
+        (tmp_path / relative).unlink()
+    row = ladder_frame(tmp_path, [rung]).iloc[0]
+    assert row.none_seeds == 1 and row.clean_seeds == 2 and math.isfinite(row.none_mean)
+    assert math.isfinite(row.nearest_none_mean) and math.isfinite(row.headroom)

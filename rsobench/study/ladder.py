@@ -296,7 +296,7 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
         cells = [f"{_fmt(row[f'mse_fp_{m}'], '{:.3e}')} ({_fmt(row[f'ssim_fp_{m}'], '{:.4f}')})" for m in RECOVERY_ROWS]
         lines.append(f"| {row.rung} | {_fmt(row.fwhms_across, '{:.1f}')} | " + " | ".join(cells) + " |")
     lines += ["", "## Learning against lookup", "",
-              f"The pose preset - `nearest-train` (the template lookup of the same input's train split), paired on "
+              "The pose preset - `nearest-train` (the template lookup of the same input's train split), paired on "
               "the same test images: on the mean and on the median angular error (rad), with 95% intervals; "
               "negative: the learned model is better.", "",
               "| Rung | Input | Preset mean | Lookup mean | Preset - lookup (mean) | Preset median | Lookup median | "

@@ -19,9 +19,10 @@ $(STAMP): pyproject.toml
 # datasets, restored images and training runs go to the cache ($RSOBENCH_CACHE, default
 # ~/.cache/rsobench) and are regenerated when a pending stage needs them. UNTIL=2h30m stops a
 # sitting at a stage boundary before that deadline; the same command goes on from there.
-# make demo: the leaderboard study on iss-small-1.0.0 at a demo budget (seed 0, 1 U-Net epoch,
+# make demo: the small leaderboard's stages on iss-small-1.0.0 at a demo budget (seed 0, 1 U-Net epoch,
 # 3 pose epochs; the pose table's Epochs column says so), its board in results/leaderboard.
-# make leaderboard: the committed leaderboard/ (3 seeds, the presets' budgets).
+# make leaderboard: the committed leaderboard/ on iss-ladder-1.0.0 r0-105mm (3 seeds, 40,000 pose
+# samples; copies what make ladder ran). The small board: rsobench study run small.
 # make transfer: the committed leaderboard/transfer/ (hours on 2 cores).
 # make ladder: the committed leaderboard/ladder/, the severity ladder (many hours: run it in sittings).
 UNTIL ?=

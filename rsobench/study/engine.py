@@ -56,7 +56,7 @@ DATASET_CARDS = "datasets"
 # Seconds per unit on 2 CPU cores of the development machine, for estimates until the
 # board holds measured rates: frames of `generate` at 64 spp (bench_generate: 4.04
 # frames/s) and their degradation; images of each recovery method on iss-small's test
-# split (leaderboard/*-recovery.md); training samples (~55 s per 800 U-Net images and ~12 s
+# split (leaderboard/iss-small/*-recovery.md); training samples (~55 s per 800 U-Net images and ~12 s
 # per 800 pose images an epoch, validation included); images scored.
 RATES = {"render": 0.30, "degrade": 0.03, "restore:none": 0.0005, "restore:clean": 0.0005,
          "restore:arnoldi-tikhonov": 0.037, "restore:hgmres": 0.037, "restore:gk-tikhonov": 0.015,

@@ -23,10 +23,13 @@ What the study measures on each rung (``rsobench study run ladder``):
    (:func:`rsobench.bench.compare.gap_closed`). The gated stages join the study once
    their rung's headroom records are in the board (screen first, then spend).
 3. **Learning against lookup** on the nominal rung: the preset's mean and median against
-   ``nearest-train``, from the same records.
+   ``nearest-train``, from the same records, beside the rows of :data:`LOOKUP_ROWS` (a
+   change within the budget, and the preset at 4x the budget: which limit remains), 3 seeds
+   each, trained as rows of the pose recipe (:func:`rsobench.study.recipe.recipe_stage`, their
+   records under ``records/<row>/``).
 
 Outputs (``leaderboard/ladder/``): ``<stem>-ladder.{md,csv,png}`` (:func:`write_ladder_tables`),
-each rung's recovery and pose tables, ``STUDY.md``.
+``<stem>-learning.csv`` (:func:`learning_frame`), each rung's recovery and pose tables, ``STUDY.md``.
 """
 
 from __future__ import annotations
@@ -45,8 +48,9 @@ from ..methods.store import CLEAN
 from .engine import DATASET_CARDS, Sitting, Stage
 from .headroom import headroom, load_errors, measurably_helps
 from .protocols import UNETS
-from .stages import (control_stage, dataset_stage, first_condition, pose_stage, record_inputs, report_stage,
-                     restore_stage, unet_checkpoint, unet_score_stage, unet_train_stage)
+from .recipe import recipe_stage
+from .stages import (budget_epochs, control_stage, dataset_stage, first_condition, pose_stage, record_inputs,
+                     report_stage, restore_stage, split_size, unet_checkpoint, unet_score_stage, unet_train_stage)
 
 LADDER_SPECS = ("iss-ladder", "iss-ladder-low")
 # (dataset name, condition): the nominal rung first (the main leaderboard's dataset)
@@ -61,6 +65,12 @@ RECOVERY_ROWS = ("none", "gk-tikhonov", *UNETS)
 POSE_METHOD = "resnet18-svd"
 CHANCE_RAD = math.pi / 2 + 2 / math.pi
 STEM = "iss-ladder-test"
+# Section 3, on the nominal rung's none, beside the preset's screen runs: (row, what it
+# changes, settings over the preset, training samples). ``no-shift`` learnt faster than the
+# preset at a short budget on iss-small (docs/results.md, the recipe); ``budget-4x`` is the
+# preset given 4x the samples: whether the budget is the limit that remains.
+LOOKUP_ROWS = (("no-shift", "no shift augmentation, within the budget", {"jitter_px": 0}, POSE_SAMPLES),
+               ("budget-4x", "the preset at 4x its budget of samples", {}, 4 * POSE_SAMPLES))
 
 
 @dataclass
@@ -87,13 +97,13 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
                   unet_epochs: int | None = None) -> list[Stage]:
     """The ladder's stages in the order they pay off: datasets; ``nearest-train`` on none
     and clean; the headroom screen (per seed: each dataset's clean model, then each rung's
-    ``none`` model); the
-    recovery rows of every rung (U-Nets trained in the rung's domain, seed 0); the pose
-    models on the recovery variants of each rung whose headroom is measured and positive;
-    the tables and the report. ``specs``: the dataset specs by name (those of ``rungs``)."""
+    ``none`` model); per rung, its U-Nets (trained in the rung's domain, seed 0), its
+    recovery rows and, where its headroom is measured and positive, the pose models on its
+    recovery variants; the rows of :data:`LOOKUP_ROWS` on the nominal rung; the tables and
+    the report. ``specs``: the dataset specs by name (those of ``rungs``)."""
     seeds = sitting.seeds
     table = {key: Rung(specs[key[0]].dataset_id, key[1]) for key in rungs}
-    screen, controls, recovery, gated, trains = [], [], [], [], []
+    screen, controls, recovery, gated, blocks = [], [], [], [], []
     clean_pose: dict[str, list[str]] = {}
     for seed in seeds:
         for name, spec in specs.items():
@@ -116,31 +126,45 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
         stage = control_stage(spec, "nearest-train", "none", condition=condition)
         controls.append(stage)
         rung.nearest["none"] = _json(stage.outputs)
+        block = []                             # this rung's recovery rows, then its gated pose models
         for method in ("none", "gk-tikhonov"):
-            stage = restore_stage(spec, method, condition=condition)
-            recovery.append(stage)
-            rung.recovery[method] = _json(stage.outputs)
+            block.append(restore_stage(spec, method, condition=condition))
+            rung.recovery[method] = _json(block[-1].outputs)
         checkpoints = {m: unet_checkpoint(spec, m, 0, unet_epochs, condition) for m in UNETS}
         users = {m: [] for m in UNETS}
         for method in UNETS:
-            stage = unet_score_stage(spec, method, checkpoints[method], condition=condition)
-            recovery.append(stage)
-            users[method].append(stage.key)
-            rung.recovery[method] = _json(stage.outputs)
+            block.append(unet_score_stage(spec, method, checkpoints[method], condition=condition))
+            users[method].append(block[-1].key)
+            rung.recovery[method] = _json(block[-1].outputs)
+        recovery += block
         if measurably_helps(headroom(sitting.board, rung.pose.get("none", []), rung.pose.get(CLEAN, []))):
             for variant in VARIANTS:
                 params = {"checkpoint": checkpoints[variant]} if variant in UNETS else {}
                 for seed in seeds:
                     stage = pose_stage(spec, variant, params, seed, None, condition, samples=pose_samples)
                     gated.append(stage)
+                    block.append(stage)
                     rung.pose.setdefault(variant, []).append(_json(stage.outputs))
                     if variant in UNETS:
                         users[variant].append(stage.key)
-        trains += [unet_train_stage(spec, m, 0, unet_epochs, needed_by=tuple(users[m]), condition=condition)
-                   for m in UNETS]
-    rows = screen + controls + recovery + gated
+        # the U-Nets right before the stages that use them: a sitting that stops between them
+        # leaves a checkpoint (in the board, git-ignored) that a new machine has to train again
+        blocks += [unet_train_stage(spec, m, 0, unet_epochs, needed_by=tuple(users[m]), condition=condition)
+                   for m in UNETS] + block
+    lookup_rows: dict[str, list[str]] = {"preset": table[NOMINAL].pose.get("none", []) if NOMINAL in table else []}
+    learning = []
+    if NOMINAL in table:
+        spec = specs[NOMINAL[0]]
+        for row, _, params, samples in LOOKUP_ROWS:
+            epochs = budget_epochs(samples, split_size(spec, "train"))
+            for seed in seeds:
+                stage = recipe_stage(spec, row, {**params, "epochs": epochs}, seed)
+                learning.append(stage)
+                lookup_rows.setdefault(row, []).append(
+                    next(o for o in stage.outputs if "/test/" in o and o.endswith(".json")))
+    rows = screen + controls + recovery + gated + learning
     inputs = record_inputs(rows)
-    datasets = [dataset_stage(spec, needed_by=tuple(s.key for s in rows + trains)) for spec in specs.values()]
+    datasets = [dataset_stage(spec, needed_by=tuple(s.key for s in rows + blocks)) for spec in specs.values()]
     ordered = [table[key] for key in rungs]
     outputs = tuple(f"{STEM}-ladder.{ext}" for ext in ("md", "csv", "png"))
 
@@ -148,11 +172,12 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
         from ..bench.leaderboard import build_leaderboard
 
         text = build_leaderboard(sitting.board / "records", sitting.board, [s.dataset_id for s in specs.values()])
-        sitting.echo(text + "\n" + write_ladder_tables(sitting.board, ordered, seeds))
+        lookup = table[NOMINAL].nearest.get("none") if NOMINAL in table else None
+        sitting.echo(text + "\n" + write_ladder_tables(sitting.board, ordered, seeds, lookup_rows, lookup))
 
     stage = Stage("table/ladder", "table", "the ladder table and figure, each rung's tables", outputs, tables,
                   inputs=inputs)
-    return (datasets + controls + screen + trains + recovery + gated
+    return (datasets + controls + screen + blocks + learning
             + [stage, report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")])
 
 
@@ -374,11 +399,92 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     save_figure(fig, path)
 
 
-def write_ladder_tables(board: str | Path, rungs: list[Rung], seeds: tuple[int, ...]) -> str:
-    """``<board>/<STEM>-ladder.{md,csv,png}``; returns the Markdown."""
+def learning_frame(board: str | Path, rows: dict[str, list[str]], lookup: str) -> pd.DataFrame:
+    """Section 3: one line per row of learned runs (``rows``: row name to its test records,
+    one per seed; ``preset`` first), then ``nearest-train`` (``lookup``, its record). Per
+    row its budget (samples seen, epochs, minutes a model), the mean over seeds of the mean
+    angular error with the std over seeds, the median and the share within 30 degrees of
+    the errors pooled over seeds, the paired difference to the lookup on the mean and on the
+    median, and to ``preset`` on the mean (95% intervals, images and seeds resampled). Rows
+    with no record in the board yet are left out."""
+    import json
+
+    board = Path(board)
+    reference = load_errors(board, [lookup]) if lookup else None
+    if not reference:
+        return pd.DataFrame()
+    found = {name: load_errors(board, paths, every=False) for name, paths in rows.items()}
+    found = {name: frames for name, frames in found.items() if frames}
+    ids = shared_images(reference, *found.values())
+    lookup_matrix = error_matrix(reference, ids)
+    matrices = {name: error_matrix(frames, ids) for name, frames in found.items()}
+    described = {row: what for row, what, _, _ in LOOKUP_ROWS}
+    lines = []
+    for name, m in matrices.items():
+        budgets = [json.loads((board / p).read_text())["checkpoint"]["budget"] for p in rows[name]
+                   if (board / p).is_file()]
+        line = {"row": name, "changes": described.get(name, f"the preset ({POSE_SAMPLES:,} samples)"),
+                "samples_seen": budgets[0]["samples_seen"], "epochs": budgets[0]["epochs"],
+                "train_minutes": float(np.mean([b["train_seconds"] for b in budgets])) / 60, "seeds": len(m),
+                "mean": float(m.mean()), "seed_std": float(m.mean(axis=1).std(ddof=1)) if len(m) > 1 else math.nan,
+                "median": float(np.median(m)), "acc_30deg": float((m <= math.radians(30)).mean())}
+        for statistic, compare in (("mean", paired_difference), ("median", median_difference)):
+            d = compare(m, lookup_matrix)
+            line.update({f"vs_lookup_{statistic}": d.mean, f"vs_lookup_{statistic}_low": d.low,
+                         f"vs_lookup_{statistic}_high": d.high, f"vs_lookup_{statistic}_verdict": d.verdict})
+        d = paired_difference(m, matrices["preset"]) if name != "preset" and "preset" in matrices else None
+        line.update({"vs_preset": d.mean if d else math.nan, "vs_preset_low": d.low if d else math.nan,
+                     "vs_preset_high": d.high if d else math.nan, "vs_preset_verdict": d.verdict if d else "-"})
+        lines.append(line)
+    lines.append({"row": "nearest-train", "changes": "template lookup of the train split (no learning)",
+                  "seeds": 1, "mean": float(lookup_matrix.mean()), "median": float(np.median(lookup_matrix)),
+                  "acc_30deg": float((lookup_matrix <= math.radians(30)).mean())})
+    frame = pd.DataFrame(lines)
+    frame.insert(1, "images", len(ids))
+    return frame
+
+
+def learning_markdown(frame: pd.DataFrame, rung: str) -> str:
+    """The section-3 table: each row against the lookup on the mean and the median."""
+    verdicts = {"helps": "learned better", "hurts": "lookup better"}
+
+    def difference(row, key: str) -> str:
+        if not isinstance(row.get(key), float) or not math.isfinite(row[key]):
+            return "-"
+        verdict = {"helps": "better", "hurts": "worse"} if key == "vs_preset" else verdicts
+        return (f"{row[key]:+.3f} [{row[key + '_low']:+.3f}, {row[key + '_high']:+.3f}] "
+                f"{verdict.get(row[key + '_verdict'], row[key + '_verdict'])}")
+
+    lines = [f"### Recipe rows on {rung}, none", "",
+             "Each row's test errors against `nearest-train`'s on the same images (seeds pooled, images and seeds "
+             "resampled; 95% intervals), and against the preset on the mean.", "",
+             "| Row | Changes | Seeds | Samples seen | Epochs | Train min/model | Mean (rad) ± seed std | Median | "
+             "<= 30 deg | - lookup (mean) | - lookup (median) | - preset (mean) |",
+             "|---|---|---:|---:|---:|---:|---:|---:|---:|---|---|---|"]
+    for _, row in frame.iterrows():
+        learned = row.row != "nearest-train"
+        spread = f" ± {row.seed_std:.3f}" if learned and math.isfinite(row.seed_std) else ""
+        lines.append(f"| {row.row} | {row.changes} | {int(row.seeds)} | "
+                     f"{_fmt(row.get('samples_seen'), '{:,.0f}')} | {_fmt(row.get('epochs'), '{:.0f}')} | "
+                     f"{_fmt(row.get('train_minutes'), '{:.1f}')} | {row['mean']:.3f}{spread} | {row['median']:.3f} | "
+                     f"{100 * row.acc_30deg:.0f}% | " + " | ".join(difference(row, k) for k in
+                                                                   ("vs_lookup_mean", "vs_lookup_median", "vs_preset"))
+                     + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_ladder_tables(board: str | Path, rungs: list[Rung], seeds: tuple[int, ...],
+                        lookup_rows: dict[str, list[str]] | None = None, lookup: str | None = None) -> str:
+    """``<board>/<STEM>-ladder.{md,csv,png}``, and with ``lookup_rows`` and ``lookup`` (see
+    :func:`learning_frame`) ``<board>/<STEM>-learning.csv`` and its table in the Markdown;
+    returns the Markdown."""
     board = Path(board)
     frame = ladder_frame(board, rungs)
     markdown = ladder_markdown(frame, seeds)
+    learning = learning_frame(board, lookup_rows, lookup) if lookup_rows else pd.DataFrame()
+    if len(learning):
+        markdown += "\n" + learning_markdown(learning, rungs[0].name)
+        atomic_write(board / f"{STEM}-learning.csv", lambda tmp: learning.to_csv(tmp, index=False))
     stem = board / f"{STEM}-ladder"
     atomic_write(stem.with_suffix(".md"), lambda tmp: tmp.write_text(markdown))
     atomic_write(stem.with_suffix(".csv"), lambda tmp: frame.to_csv(tmp, index=False))

@@ -1,12 +1,16 @@
 """The shipped studies, each declared here with every stage it runs.
 
 - ``tiny``: a stage of each kind on ``iss-tiny`` in a couple of minutes (the tests' study);
-- ``leaderboard``: the committed main leaderboard on ``iss-small-1.0.0`` (``make
-  leaderboard``): the classical recovery rows, ``unet`` and ``gk-unet`` (seed 0), the pose
-  recipe on every recovery variant and on the clean oracle with 3 seeds, ``nearest-train``
-  on each, ``random``, the tables;
-- ``demo``: the leaderboard's stages on a demo budget (1 U-Net epoch, 3 pose epochs, seed
-  0; ``make demo``), in a board that is never committed;
+- ``leaderboard``: the committed main leaderboard on the ladder's nominal rung,
+  ``iss-ladder-1.0.0`` under ``r0-105mm`` (``make leaderboard``): the classical recovery
+  rows, ``unet`` and ``gk-unet`` (seed 0), the pose preset (a budget of 40,000 samples) on
+  every recovery variant and on the clean oracle with 3 seeds, ``nearest-train`` on each,
+  ``random``, the tables. Stages the ladder has run are copied from its board
+  (:attr:`~rsobench.study.engine.Study.borrows`), not trained twice;
+- ``small``: the same rows on ``iss-small-1.0.0`` (800 / 100 / 100 images), the main
+  leaderboard before the ladder, kept in ``leaderboard/iss-small/``;
+- ``demo``: the small leaderboard's stages on a demo budget (1 U-Net epoch, 3 pose epochs,
+  seed 0; ``make demo``), in a board that is never committed;
 - ``transfer``: methods learnt on the station's nominal condition scored on every (object,
   pass, condition) column, with in-domain references (``make transfer``);
 - ``ladder``: the severity ladder (:mod:`rsobench.study.ladder`): headroom for pose on rungs
@@ -21,13 +25,14 @@ from __future__ import annotations
 
 from ..errors import SpecError
 from .engine import Sitting, Stage, Study
-from .ladder import LADDER_SPECS, RUNGS, ladder_stages
+from .ladder import LADDER_SPECS, NOMINAL, POSE_SAMPLES, RUNGS, ladder_stages
 from .protocols import CLASSICAL, POSE_INPUTS, UNETS
 from .recipe import ROWS, recipe_stage, write_recipe_table
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
                      restore_stage, table_stage, unet_checkpoint, unet_score_stage, unet_stage, unet_train_stage)
 
-LEADERBOARD_SPEC = "iss-small-1.0.0"
+LEADERBOARD_SPEC = NOMINAL[0]         # the ladder's nominal rung: iss-ladder-1.0.0 under its first condition
+SMALL_SPEC = "iss-small-1.0.0"        # the demo's dataset, and the recipe's
 # the transfer table: the station (every condition of iss-small 1.1.0 and the high pass) and
 # the rocket body; methods learnt on the station's nominal condition (pose: on each object's)
 STATION, HIGH_PASS, ROCKET_BODY = "iss-small", "iss-small-high", "sl16-small"
@@ -44,11 +49,12 @@ def _spec(name: str):
 
 def leaderboard_stages(spec, seeds: tuple[int, ...], unet_epochs: int | None = None,
                        pose_epochs: int | None = None, variants: tuple[str, ...] = POSE_INPUTS,
-                       classical: tuple[str, ...] = CLASSICAL) -> list[Stage]:
-    """Every row of a dataset's leaderboard: ``classical`` recovery rows; ``unet`` and
-    ``gk-unet`` trained (seed 0) and scored; for each pose input of ``variants`` the pose
-    recipe trained and scored per seed, and ``nearest-train``; ``random``; the tables and
-    the study's report."""
+                       classical: tuple[str, ...] = CLASSICAL, pose_samples: int | None = None) -> list[Stage]:
+    """Every row of a dataset's leaderboard (under its first condition): ``classical``
+    recovery rows; ``unet`` and ``gk-unet`` trained (seed 0) and scored; for each pose input
+    of ``variants`` the pose recipe trained (``pose_epochs``, or a budget of
+    ``pose_samples``; else the preset's epochs) and scored per seed, and ``nearest-train``;
+    ``random``; the tables and the study's report."""
     rows: list[Stage] = [restore_stage(spec, method) for method in classical]
     checkpoints = {m: unet_checkpoint(spec, m, 0, unet_epochs, spec.conditions[0].name) for m in UNETS}
     users: dict[str, list[str]] = {m: [] for m in UNETS}      # the stages that restore with each U-Net
@@ -64,7 +70,7 @@ def leaderboard_stages(spec, seeds: tuple[int, ...], unet_epochs: int | None = N
         unet = variant if variant in checkpoints else None
         params = {"checkpoint": checkpoints[variant]} if unet else {}
         for seed in seeds:
-            add(pose_stage(spec, variant, params, seed, pose_epochs), unet)
+            add(pose_stage(spec, variant, params, seed, pose_epochs, samples=pose_samples), unet)
         add(control_stage(spec, "nearest-train", variant, params), unet)
     add(control_stage(spec, "random"))
     trains = [unet_train_stage(spec, m, 0, unet_epochs, needed_by=tuple(users[m])) for m in UNETS]
@@ -107,7 +113,7 @@ def transfer_stages(seeds: tuple[int, ...], in_domain: tuple = IN_DOMAIN) -> lis
                report_stage(inputs, lambda sitting: f"rsobench study run {sitting.study.name}")])
 
 
-def recipe_stages(seeds: tuple[int, ...], rows=ROWS, spec_name: str = LEADERBOARD_SPEC) -> list[Stage]:
+def recipe_stages(seeds: tuple[int, ...], rows=ROWS, spec_name: str = SMALL_SPEC) -> list[Stage]:
     """Every row of the pose recipe (``rows``: name, what it varies, settings) per seed,
     ``nearest-train`` on the same input (the reference line), the recipe table and the
     report."""
@@ -134,11 +140,15 @@ def _tiny(sitting: Sitting) -> list[Stage]:
 
 
 def _leaderboard(sitting: Sitting) -> list[Stage]:
-    return leaderboard_stages(_spec(LEADERBOARD_SPEC), sitting.seeds)
+    return leaderboard_stages(_spec(LEADERBOARD_SPEC), sitting.seeds, pose_samples=POSE_SAMPLES)
+
+
+def _small(sitting: Sitting) -> list[Stage]:
+    return leaderboard_stages(_spec(SMALL_SPEC), sitting.seeds)
 
 
 def _demo(sitting: Sitting) -> list[Stage]:
-    return leaderboard_stages(_spec(LEADERBOARD_SPEC), sitting.seeds, DEMO_BUDGET["unet"], DEMO_BUDGET["pose"])
+    return leaderboard_stages(_spec(SMALL_SPEC), sitting.seeds, DEMO_BUDGET["unet"], DEMO_BUDGET["pose"])
 
 
 def _transfer(sitting: Sitting) -> list[Stage]:
@@ -157,11 +167,16 @@ STUDIES = {
     "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
                           "recipe on none and on the U-Net's output with nearest-train, random, the tables "
                           "(1 epoch each; a couple of minutes)", "leaderboard/tiny", (0,), _tiny),
-    "leaderboard": Study("leaderboard", f"the main leaderboard on {LEADERBOARD_SPEC}: the classical recovery rows, "
-                                        "unet and gk-unet (seed 0), resnet18-svd on every recovery variant and the "
-                                        "clean oracle (3 seeds), nearest-train on each, random, at the presets' "
-                                        "budgets", "leaderboard", (0, 1, 2), _leaderboard),
-    "demo": Study("demo", f"the leaderboard's stages on {LEADERBOARD_SPEC} at a demo budget (U-Nets "
+    "leaderboard": Study("leaderboard", f"the main leaderboard on {LEADERBOARD_SPEC}-1.0.0/{NOMINAL[1]} (the "
+                                        "ladder's nominal rung; 4,000 / 500 / 1,000 images): the classical recovery "
+                                        "rows, unet and gk-unet (seed 0), resnet18-svd on every recovery variant and "
+                                        f"the clean oracle (3 seeds, {POSE_SAMPLES:,} samples each), nearest-train on "
+                                        "each, random; what the ladder ran is copied from its board", "leaderboard",
+                         (0, 1, 2), _leaderboard, borrows=("leaderboard/ladder",)),
+    "small": Study("small", f"the leaderboard's rows on {SMALL_SPEC} (800 / 100 / 100 images; the main "
+                            "leaderboard before the ladder) at the presets' budgets, 3 seeds", "leaderboard/iss-small",
+                   (0, 1, 2), _small),
+    "demo": Study("demo", f"the small leaderboard's stages on {SMALL_SPEC} at a demo budget (U-Nets "
                           f"{DEMO_BUDGET['unet']} epoch, resnet18-svd {DEMO_BUDGET['pose']} epochs, seed 0)",
                   "leaderboard/demo", (0,), _demo),
     "transfer": Study("transfer", "methods learnt on iss-small-1.1.0/nominal scored on every condition of the "
@@ -171,10 +186,11 @@ STUDIES = {
     "ladder": Study("ladder", f"the severity ladder: {len(RUNGS)} rungs of seeing and range on "
                               f"{' and '.join(LADDER_SPECS)} (5,500 rotations each, 1,000 test); the pose preset on "
                               "none and clean (3 seeds) first, then every recovery row, then the pose preset on each "
-                              "recovery variant where clean is measurably better than none", "leaderboard/ladder",
-                    (0, 1, 2), _ladder),
+                              "recovery variant where clean is measurably better than none, then two recipe rows against "
+                              "the lookup on the nominal rung", "leaderboard/ladder",
+                    (0, 1, 2), _ladder, borrows=("leaderboard",)),
     "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
-                              f"it, on {LEADERBOARD_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
+                              f"it, on {SMALL_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
                     (0, 1, 2), _recipe),
 }
 

@@ -129,7 +129,7 @@ def test_iss_small_versions_share_renders_splits_and_the_nominal_condition():
     import json
 
     current, previous = load_spec(DATASETS / "iss-small.toml"), load_spec(DATASETS / "iss-small-1.0.0.toml")
-    record = next((DATASETS.parent / "leaderboard" / "records" / "iss-small-1.0.0").rglob("*.json"))
+    record = next((DATASETS.parent / "leaderboard" / "iss-small" / "records" / "iss-small-1.0.0").rglob("*.json"))
     assert previous.sha256() == json.loads(record.read_text())["dataset"]["spec_sha256"]
     assert (current.name, current.version, previous.version) == ("iss-small", "1.1.0", "1.0.0")
     assert current.render_sha256() == previous.render_sha256()

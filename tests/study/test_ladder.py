@@ -184,6 +184,8 @@ def test_recovery_pose_stages_join_only_rungs_with_headroom(tmp_path, specs):
     assert not [k for k in keys if "/gk-tikhonov/" in k and k.startswith("train/")]
     assert len([k for k in keys if k.startswith("train/") and "/resnet18-svd/none/" in k]) == 3 * len(RUNGS)
     assert len([k for k in keys if k.startswith("train/") and "/resnet18-svd/clean/" in k]) == 3 * len(LADDER_SPECS)
+    assert [k for k in keys if "/recipe/" in k] == [f"train/iss-ladder-1.0.0/r0-105mm/recipe/{row}/seed{seed}"
+                                                    for row in ("no-shift", "budget-4x") for seed in (0, 1, 2)]
     # made-up headroom records on the second rung: clean well below none for every seed
     stages = {s.key: s for s in ladder_stages(sitting, specs)}
     rng = np.random.default_rng(0)
@@ -207,3 +209,74 @@ def test_the_table_shows_the_seeds_in_the_board_so_far(tmp_path):
     row = ladder_frame(tmp_path, [rung]).iloc[0]
     assert row.none_seeds == 1 and row.clean_seeds == 2 and math.isfinite(row.none_mean)
     assert math.isfinite(row.nearest_none_mean) and math.isfinite(row.headroom)
+
+
+def test_the_learning_table_against_the_lookup_matches_a_direct_computation(tmp_path):
+    from rsobench.bench.compare import median_difference
+    from rsobench.study.ladder import LOOKUP_ROWS, learning_frame, learning_markdown
+
+    rng = np.random.default_rng(11)
+    base = rng.gamma(2.0, 0.3, 300)
+    rows, m = {}, {}
+    for name, level, samples in (("preset", 1.0, 40_000), ("budget-4x", 0.5, 160_000), ("no-shift", 0.9, 40_000)):
+        seeds = 1 if name == "no-shift" else 3
+        for seed in range(seeds):
+            relative = f"records/{name}/seed{seed}.json"
+            errors = level * base + rng.normal(0, 0.03, base.size) + 0.01 * seed
+            _write_pose(tmp_path, relative, errors)
+            record = json.loads((tmp_path / relative).read_text())
+            record["checkpoint"] = {"budget": {"samples_seen": samples, "epochs": samples // 4000,
+                                               "train_seconds": 60.0 * (seed + 1)}}
+            (tmp_path / relative).write_text(json.dumps(record))
+            rows.setdefault(name, []).append(relative)
+            m.setdefault(name, []).append(errors)
+    rows["budget-4x"].append("records/budget-4x/seed3.json")           # not in the board yet: left out
+    _write_pose(tmp_path, "records/nearest.json", 0.7 * base)
+    frame = learning_frame(tmp_path, rows, "records/nearest.json").set_index("row")
+    m = {name: np.stack(errors) for name, errors in m.items()}
+    lookup = 0.7 * base[None]
+    assert list(frame.index) == ["preset", "budget-4x", "no-shift", "nearest-train"]
+    four = frame.loc["budget-4x"]
+    assert four.seeds == 3 and four.samples_seen == 160_000 and four.train_minutes == pytest.approx(2.0)
+    assert four["mean"] == pytest.approx(m["budget-4x"].mean())
+    assert four.seed_std == pytest.approx(m["budget-4x"].mean(axis=1).std(ddof=1))
+    assert four["median"] == pytest.approx(np.median(m["budget-4x"]))
+    direct = paired_difference(m["budget-4x"], lookup)
+    assert (four.vs_lookup_mean, four.vs_lookup_mean_low, four.vs_lookup_mean_high) == pytest.approx(
+        (direct.mean, direct.low, direct.high))
+    assert four.vs_lookup_mean_verdict == "helps" and frame.loc["preset"].vs_lookup_mean_verdict == "hurts"
+    direct = median_difference(m["preset"], lookup)
+    assert frame.loc["preset"].vs_lookup_median == pytest.approx(np.median(m["preset"]) - np.median(lookup))
+    assert frame.loc["preset"].vs_lookup_median_low == pytest.approx(direct.low)
+    assert four.vs_preset == pytest.approx(m["budget-4x"].mean() - m["preset"].mean())
+    assert four.vs_preset_verdict == "helps" and frame.loc["preset"].vs_preset_verdict == "-"
+    assert math.isnan(frame.loc["no-shift"].seed_std)
+    assert frame.loc["nearest-train"]["mean"] == pytest.approx(lookup.mean())
+    text = learning_markdown(frame.reset_index(), "iss-ladder-1.0.0/r0-105mm")
+    assert "| budget-4x | " + dict((r, w) for r, w, _, _ in LOOKUP_ROWS)["budget-4x"] in text
+    assert "learned better" in text and "lookup better" in text
+    assert learning_frame(tmp_path, rows, "records/missing.json").empty
+
+
+def test_the_main_leaderboard_shares_the_nominal_rungs_stages_with_the_ladder(tmp_path, specs):
+    """The leaderboard copies what the ladder ran (and the reverse): the stages both declare
+    must have the same keys and the same outputs, or a borrow finds nothing."""
+    from rsobench.study.studies import get_study
+
+    board = get_study("leaderboard")
+    assert "leaderboard/ladder" in board.borrows and "leaderboard" in get_study("ladder").borrows
+    main = {s.key: s for s in board.stages(Sitting(board, tmp_path / "main", tmp_path / "cache", (0, 1, 2)))}
+    ladder = {s.key: s for s in ladder_stages(Sitting(get_study("ladder"), tmp_path / "ladder", tmp_path / "cache",
+                                                      (0, 1, 2)), specs)}
+    shared = sorted(k for k in set(main) & set(ladder) if not main[k].inputs)
+    nominal = "iss-ladder-1.0.0/r0-105mm"
+    expected = ([f"train/{nominal}/resnet18-svd/{v}/" for v in ("none", CLEAN)]
+                + [f"evaluate/{nominal}/nearest-train/{v}/" for v in ("none", CLEAN)]
+                + [f"restore/{nominal}/{m}" for m in ("none", "gk-tikhonov", "unet-cpu", "gk-unet-cpu")]
+                + [f"train/{nominal}/{m}-cpu" for m in ("unet", "gk-unet")])
+    for prefix in expected:
+        assert any(k.startswith(prefix) for k in shared), prefix
+    assert len([k for k in shared if "/resnet18-svd/" in k]) == 6          # none and clean, 3 seeds each
+    for key in shared:
+        assert main[key].outputs == ladder[key].outputs, key
+    assert {s.split("/")[2] for s in main if s.startswith(("train/", "evaluate/", "restore/"))} == {"r0-105mm"}

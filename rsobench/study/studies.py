@@ -186,8 +186,8 @@ STUDIES = {
     "ladder": Study("ladder", f"the severity ladder: {len(RUNGS)} rungs of seeing and range on "
                               f"{' and '.join(LADDER_SPECS)} (5,500 rotations each, 1,000 test); the pose preset on "
                               "none and clean (3 seeds) first, then every recovery row, then the pose preset on each "
-                              "recovery variant where clean is measurably better than none, then two recipe rows against "
-                              "the lookup on the nominal rung", "leaderboard/ladder",
+                              "recovery variant where clean is measurably better than none, then two recipe rows "
+                              "against the lookup on the nominal rung", "leaderboard/ladder",
                     (0, 1, 2), _ladder, borrows=("leaderboard",)),
     "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
                               f"it, on {SMALL_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",

@@ -277,6 +277,7 @@ def test_the_main_leaderboard_shares_the_nominal_rungs_stages_with_the_ladder(tm
     for prefix in expected:
         assert any(k.startswith(prefix) for k in shared), prefix
     assert len([k for k in shared if "/resnet18-svd/" in k]) == 6          # none and clean, 3 seeds each
-    for key in shared:
-        assert main[key].outputs == ladder[key].outputs, key
+    for key in shared:                        # the same files, and the same budget (epochs are not in a label)
+        assert (main[key].outputs, main[key].units, main[key].what) == (
+            ladder[key].outputs, ladder[key].units, ladder[key].what), key
     assert {s.split("/")[2] for s in main if s.startswith(("train/", "evaluate/", "restore/"))} == {"r0-105mm"}

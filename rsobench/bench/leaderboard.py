@@ -84,8 +84,10 @@ def _record_key(record: dict) -> tuple:
             record["method"]["label"])
 
 
-def latest_records(results: Path, skip: Path | None = None) -> dict[tuple, tuple[Path, dict]]:
-    """The newest record of each run under ``results`` (ignoring those under ``skip``)."""
+def latest_records(results: Path, skip: Path | None = None,
+                   by_dataset: bool = False) -> dict[tuple, tuple[Path, dict]]:
+    """The newest record of each run under ``results`` (ignoring those under ``skip`` and,
+    with ``by_dataset``, those not under ``results/<their dataset_id>/``)."""
     latest: dict[tuple, tuple[Path, dict]] = {}
     for path in find_records(results):
         if skip is not None and skip in path.resolve().parents:
@@ -93,6 +95,8 @@ def latest_records(results: Path, skip: Path | None = None) -> dict[tuple, tuple
         record = load_record(path)
         if record.get("record_schema_version", 0) < 2:
             continue          # records of rsobench 0.1 before the two-task layout
+        if by_dataset and path.resolve().relative_to(results.resolve()).parts[0] != record["dataset"]["dataset_id"]:
+            continue
         key = _record_key(record)
         if key not in latest or record["created_utc"] > latest[key][1]["created_utc"]:
             latest[key] = (path, record)
@@ -102,9 +106,13 @@ def latest_records(results: Path, skip: Path | None = None) -> dict[tuple, tuple
 def board_records(results: Path, out: Path) -> dict[tuple, tuple[Path, dict]]:
     """The newest record of each run under ``results`` for a board in ``out``: the copies
     under ``out`` are left out (an earlier run's), unless ``results`` is the board's own
-    ``records/`` folder."""
+    ``records/`` folder. There, only the records laid out by dataset
+    (``records/<dataset_id>/...``) count: rows kept apart under ``records/<folder>/`` (a
+    recipe row, whose label may be a main row's: epochs are not in a label) never enter the
+    main tables, nor are they copied over a main row's record."""
     inside = out.resolve() in (results.resolve(), *results.resolve().parents)
-    return latest_records(results, None if inside else out.resolve())
+    own = results.resolve() == (out / "records").resolve()
+    return latest_records(results, None if inside else out.resolve(), by_dataset=own)
 
 
 def recovery_frame(records: list[dict]) -> pd.DataFrame:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import subprocess
 import sys
 
@@ -226,6 +227,20 @@ def test_leaderboard_tables_match_the_records(tiny_dataset, tmp_path):
     assert pose.angular_error[1] == pytest.approx(old.record["metrics"]["angular_error"]["mean"])   # newest wins
     assert "| random | none |" in text and "failed" in text
     assert (board / "records" / "iss-tiny-1.0.0" / "nominal" / "test" / "pose" / "none" / "random.json").is_file()
+    # a row kept apart under the board's own records/<folder>/ (a recipe row), newer and with a
+    # main row's label: it neither enters the main tables nor is copied over the main record
+    main = board / "records" / "iss-tiny-1.0.0" / "nominal" / "test" / "pose" / "none"
+    side = board / "records" / "some-row" / "iss-tiny-1.0.0" / "nominal" / "test" / "pose" / "none"
+    side.mkdir(parents=True)
+    before = (main / "random.json").read_bytes()
+    newer = json.loads(before)
+    newer["created_utc"] = "2999-01-01T00:00:00+00:00"
+    newer["metrics"]["angular_error"]["mean"] = 42.0
+    (side / "random.json").write_text(json.dumps(newer))
+    shutil.copy(main / newer["results_file"], side / newer["results_file"])
+    build_leaderboard(board / "records", board)
+    assert (main / "random.json").read_bytes() == before
+    assert 42.0 not in pd.read_csv(board / f"{stem}-pose.csv").angular_error.to_numpy()
     build_leaderboard(results, results / "board")          # a board inside the results folder, built twice
     build_leaderboard(results, results / "board")
     again = pd.read_csv(results / "board" / f"{stem}-recovery.csv")

@@ -6,8 +6,8 @@ examples under ``out/records/`` (same layout as ``results``), and writes per dat
 condition and split, with ``<stem> = <dataset_id>-<condition>-<split>``:
 
 - ``<stem>-recovery.{md,csv,tex}``: one row per recovery method, the paper's Table 1
-  (MSE, PSNR, SSIM, on the whole frame and on the object's footprint) with time per
-  image, failures and images where the discrepancy principle was not met;
+  (MSE, PSNR, SSIM, on the whole frame and on the object's footprint) with the median
+  footprint MSE, time per image, failures and images where the discrepancy principle was not met;
   ``<stem>-recovery-boxplots.png`` (MSE, PSNR, SSIM per method) and
   ``<stem>-recovery-examples.png`` (the best and worst image by footprint MSE, crops
   centred on the object, one row per method);
@@ -126,6 +126,7 @@ def recovery_frame(records: list[dict]) -> pd.DataFrame:
             row[key] = summary.get("mean", np.nan)
             row[f"{key}_std"] = summary.get("std", np.nan)
             row[f"{key}_n"] = summary.get("n", 0)
+        row["mse_footprint_median"] = r["metrics"].get("mse_footprint", {}).get("median", np.nan)
         row["ms_per_image"] = 1e3 * r["seconds_per_image"]
         row["discrepancy_not_met"] = r.get("discrepancy_not_met")
         row["noise"], row["kernel"] = r["inputs"]["noise"], r["inputs"]["kernel"]
@@ -384,12 +385,14 @@ def _fmt(value, fmt: str) -> str:
 
 
 def recovery_markdown(frame: pd.DataFrame, title: str) -> str:
-    """Markdown: means with std in parentheses, time, failures, discrepancy principle."""
-    head = ["Method", *[name for _, name, _ in RECOVERY_COLUMNS], "ms/image", "failed", "DP not met"]
+    """Markdown: means with std in parentheses, the median footprint MSE (one saturated glint
+    can rank rows by their mean alone), time, failures, discrepancy principle."""
+    head = ["Method", *[name for _, name, _ in RECOVERY_COLUMNS], "MSE fp median", "ms/image", "failed",
+            "DP not met"]
     lines = [f"### {title}", "", "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, row in frame.iterrows():
         cells = [row.method] + [f"{_fmt(row[k], f)} ({_fmt(row[k + '_std'], f)})" for k, _, f in RECOVERY_COLUMNS]
-        cells += [f"{row.ms_per_image:.1f}", f"{int(row.failed)}",
+        cells += [_fmt(row.mse_footprint_median, "{:.3e}"), f"{row.ms_per_image:.1f}", f"{int(row.failed)}",
                   "-" if pd.isna(row.discrepancy_not_met) else f"{int(row.discrepancy_not_met)}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -203,7 +203,7 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
     its interval (images and seeds resampled), ``nearest-train`` on none and on clean, the
     headroom ``clean - none`` with its interval and verdict, and each variant's gap closed
     with its interval and its paired verdict against none; the recovery rows' footprint MSE
-    and SSIM. Cells whose records are not in the board are NaN."""
+    (mean and median) and SSIM. Cells whose records are not in the board are NaN."""
     board = Path(board)
     rows = []
     for rung in rungs:
@@ -261,8 +261,9 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
                             f"{variant}_vs_none_verdict": "-"})
         for method in RECOVERY_ROWS:
             metrics = _recovery_metrics(board, rung.recovery.get(method))
-            row[f"mse_fp_{method}"] = metrics.get("mse_footprint", math.nan)
-            row[f"ssim_fp_{method}"] = metrics.get("ssim_footprint", math.nan)
+            row[f"mse_fp_{method}"] = metrics.get("mse_footprint", {}).get("mean", math.nan)
+            row[f"mse_fp_median_{method}"] = metrics.get("mse_footprint", {}).get("median", math.nan)
+            row[f"ssim_fp_{method}"] = metrics.get("ssim_footprint", {}).get("mean", math.nan)
         rows.append(row)
     frame = pd.DataFrame(rows)
     return frame.sort_values("fwhms_across", ascending=False, na_position="last", kind="stable").reset_index(drop=True)
@@ -273,8 +274,7 @@ def _recovery_metrics(board: Path, relative: str | None) -> dict:
 
     if not relative or not (board / relative).is_file():
         return {}
-    return {k: v.get("mean") if isinstance(v, dict) else v
-            for k, v in json.loads((board / relative).read_text())["metrics"].items()}
+    return {k: v for k, v in json.loads((board / relative).read_text())["metrics"].items() if isinstance(v, dict)}
 
 
 def _cell(row, name: str) -> str:
@@ -315,10 +315,13 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
             + f" | {_fmt(row.nearest_none_mean, '{:.3f}')}; {_fmt(row.nearest_clean_mean, '{:.3f}')} | "
             f"{headroom_text} | {row.headroom_verdict} | " + " | ".join(_gap(row, v) for v in VARIANTS) + " |")
     lines += ["", "## Recovery on every rung", "",
-              "Footprint MSE (SSIM) over the test images; U-Nets trained in the rung's domain (seed 0).", "",
+              "Footprint MSE over the test images, mean; median (mean footprint SSIM); U-Nets trained in the "
+              "rung's domain (seed 0). A few saturated glints can set a row's mean: the median ranks the rows "
+              "by the typical image.", "",
               "| Rung | FWHMs across | " + " | ".join(RECOVERY_ROWS) + " |", "|---|---:|" + "---:|" * len(RECOVERY_ROWS)]
     for _, row in frame.iterrows():
-        cells = [f"{_fmt(row[f'mse_fp_{m}'], '{:.3e}')} ({_fmt(row[f'ssim_fp_{m}'], '{:.4f}')})" for m in RECOVERY_ROWS]
+        cells = [f"{_fmt(row[f'mse_fp_{m}'], '{:.3e}')}; {_fmt(row[f'mse_fp_median_{m}'], '{:.3e}')} "
+                 f"({_fmt(row[f'ssim_fp_{m}'], '{:.4f}')})" for m in RECOVERY_ROWS]
         lines.append(f"| {row.rung} | {_fmt(row.fwhms_across, '{:.1f}')} | " + " | ".join(cells) + " |")
     lines += ["", "## Learning against lookup", "",
               "The pose preset - `nearest-train` (the template lookup of the same input's train split), paired on "
@@ -348,7 +351,7 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
 def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     """Left: mean angular error against FWHMs across the object (log axis), one line per
     input with its interval band, ``nearest-train`` dashed, chance. Right: the recovery
-    rows' footprint MSE on each rung."""
+    rows' median footprint MSE on each rung (the mean follows a few saturated glints)."""
     fig = new_figure(11, 4.2)
     left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     x = frame.fwhms_across.to_numpy(float)
@@ -375,7 +378,7 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     left.set_title("Pose on each input, by rung", fontsize=9)
     left.legend(fontsize=7)
     for method in RECOVERY_ROWS:
-        y = frame[f"mse_fp_{method}"].to_numpy(float)
+        y = frame[f"mse_fp_median_{method}"].to_numpy(float)
         ok = np.isfinite(x) & np.isfinite(y)
         if ok.any():
             order = np.argsort(x[ok])
@@ -384,7 +387,7 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     right.set_xscale("log")
     right.set_yscale("log")
     right.set_xlabel("seeing FWHMs across the object")
-    right.set_ylabel("footprint MSE")
+    right.set_ylabel("median footprint MSE")
     right.set_title("Recovery on each rung", fontsize=9)
     if right.lines:
         right.legend(fontsize=7)

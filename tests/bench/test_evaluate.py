@@ -222,6 +222,9 @@ def test_leaderboard_tables_match_the_records(tiny_dataset, tmp_path):
     assert list(recovery.method) == ["none", "test_evaluate-FailsOnBright"]
     assert list(recovery.failed) == [0, 4]
     assert recovery.mse[0] == pytest.approx(none.record["metrics"]["mse"]["mean"])
+    per_image = pd.read_parquet(none.record_path.parent / none.record["results_file"]).mse_footprint
+    assert recovery.mse_footprint_median[0] == pytest.approx(float(np.median(per_image)))
+    assert f"{recovery.mse_footprint_median[0]:.3e}" in (board / f"{stem}-recovery.md").read_text()
     pose = pd.read_csv(board / f"{stem}-pose.csv")
     assert list(zip(pose.method, pose.recovery)) == [("random", "none"), ("test_evaluate-Identity", "none")]
     assert pose.angular_error[1] == pytest.approx(old.record["metrics"]["angular_error"]["mean"])   # newest wins

@@ -176,6 +176,31 @@ def test_no_headroom_no_gap_and_the_table_files(tmp_path):
     assert math.isnan(direct.share)
 
 
+def test_the_recovery_cells_give_the_mean_and_the_median_of_the_records(tmp_path):
+    from rsobench.bench.metrics import summarize
+
+    rng = np.random.default_rng(5)
+    rung = _rung_with_records(tmp_path, rng, images=50)
+    per_image = {}
+    for method in ("none", "gk-tikhonov"):
+        mse = rng.lognormal(-7, 0.5, 50)
+        mse[3] = 2.5                                    # one saturated glint sets the mean
+        per_image[method] = mse
+        relative = f"records/recovery/{method}.json"
+        (tmp_path / relative).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / relative).write_text(json.dumps({"metrics": {
+            "mse_footprint": summarize(mse), "ssim_footprint": summarize(1 - mse), "samples": 50}}))
+        rung.recovery[method] = relative
+    markdown = write_ladder_tables(tmp_path, [rung], (0, 1, 2))
+    row = pd.read_csv(tmp_path / "iss-ladder-test-ladder.csv").iloc[0]
+    for method, mse in per_image.items():
+        assert row[f"mse_fp_{method}"] == pytest.approx(mse.mean())
+        assert row[f"mse_fp_median_{method}"] == pytest.approx(np.median(mse))
+        assert row[f"ssim_fp_{method}"] == pytest.approx(1 - mse.mean())
+        assert f"{mse.mean():.3e}; {np.median(mse):.3e} ({1 - mse.mean():.4f})" in markdown
+    assert math.isnan(row["mse_fp_median_unet"])
+
+
 def test_recovery_pose_stages_join_only_rungs_with_headroom(tmp_path, specs):
     from rsobench.study.studies import get_study
 

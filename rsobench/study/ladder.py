@@ -350,50 +350,53 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
 
 def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     """Left: mean angular error against FWHMs across the object (log axis), one line per
-    input with its interval band, ``nearest-train`` dashed, chance. Right: the recovery
-    rows' median footprint MSE on each rung (the mean follows a few saturated glints)."""
-    fig = new_figure(11, 4.2)
-    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    x = frame.fwhms_across.to_numpy(float)
-    colours = dict(zip(INPUTS, ("#444444", "#1f77b4", "#2ca02c", "#9467bd", "#d62728")))
-    for name in INPUTS:
-        y = frame[f"{name}_mean"].to_numpy(float)
-        ok = np.isfinite(x) & np.isfinite(y)
-        if not ok.any():
-            continue
-        order = np.argsort(x[ok])
-        left.plot(x[ok][order], y[ok][order], "o-", color=colours[name], label=name, lw=1.4, ms=4)
-        left.fill_between(x[ok][order], frame[f"{name}_low"].to_numpy(float)[ok][order],
-                          frame[f"{name}_high"].to_numpy(float)[ok][order], color=colours[name], alpha=0.15, lw=0)
-    for name, style in (("none", "--"), (CLEAN, ":")):
-        y = frame[f"nearest_{name}_mean"].to_numpy(float)
-        ok = np.isfinite(x) & np.isfinite(y)
-        if ok.any():
-            order = np.argsort(x[ok])
-            left.plot(x[ok][order], y[ok][order], style, color="grey", lw=1.1, label=f"nearest-train ({name})")
-    left.axhline(CHANCE_RAD, color="black", lw=0.8, ls="-.", label=f"chance {CHANCE_RAD:.2f}")
-    left.set_xscale("log")
-    left.set_xlabel("seeing FWHMs across the object")
-    left.set_ylabel("mean angular error (rad)")
-    left.set_title("Pose on each input, by rung", fontsize=9)
-    left.legend(fontsize=7)
-    for method in RECOVERY_ROWS:
-        y = frame[f"mse_fp_median_{method}"].to_numpy(float)
-        ok = np.isfinite(x) & np.isfinite(y)
-        if ok.any():
-            order = np.argsort(x[ok])
-            right.plot(x[ok][order], y[ok][order], "o-", label=method, lw=1.2, ms=4,
-                       color=colours.get(method, "#ff7f0e"))
-    right.set_xscale("log")
-    right.set_yscale("log")
-    right.set_xlabel("seeing FWHMs across the object")
-    right.set_ylabel("median footprint MSE")
-    right.set_title("Recovery on each rung", fontsize=9)
-    if right.lines:
-        right.legend(fontsize=7)
+    input and pass with its interval band, ``nearest-train`` dashed, chance. Right: the
+    recovery rows' median footprint MSE on each rung (the mean follows a few saturated
+    glints). Each pass (render) has its own marker: rungs of two ranges differ in object
+    size and phase angle as well as seeing, so their lines are not joined."""
     from matplotlib.ticker import FuncFormatter
 
+    fig = new_figure(11, 4.2)
+    left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    colours = dict(zip(INPUTS, ("#444444", "#1f77b4", "#2ca02c", "#9467bd", "#d62728")))
+    passes = sorted(frame.groupby("dataset_id", sort=False), key=lambda item: item[1].range_km.min())
+    markers = "os^Dv"
+
+    def lines(ax, column: str, label: str, colour: str, style: str = "-", band: bool = False) -> None:
+        for number, (_, part) in enumerate(passes):
+            x, y = part.fwhms_across.to_numpy(float), part[column].to_numpy(float)
+            ok = np.isfinite(x) & np.isfinite(y)
+            if not ok.any():
+                continue
+            order = np.argsort(x[ok])
+            marker = markers[number % len(markers)] if style == "-" else ""
+            ax.plot(x[ok][order], y[ok][order], marker=marker, ls=style, color=colour, lw=1.4 if band else 1.1,
+                    ms=4, label=label if number == 0 else None)
+            if band:
+                ax.fill_between(x[ok][order], part[f"{column[:-5]}_low"].to_numpy(float)[ok][order],
+                                part[f"{column[:-5]}_high"].to_numpy(float)[ok][order], color=colour,
+                                alpha=0.15, lw=0)
+
+    for name in INPUTS:
+        lines(left, f"{name}_mean", name, colours[name], band=True)
+    for name, style in (("none", "--"), (CLEAN, ":")):
+        lines(left, f"nearest_{name}_mean", f"nearest-train ({name})", "grey", style)
+    left.axhline(CHANCE_RAD, color="black", lw=0.8, ls="-.", label=f"chance {CHANCE_RAD:.2f}")
+    left.set_ylabel("mean angular error (rad)")
+    left.set_title("Pose on each input, by rung", fontsize=9)
+    for method in RECOVERY_ROWS:
+        lines(right, f"mse_fp_median_{method}", method, colours.get(method, "#ff7f0e"))
+    right.set_yscale("log")
+    right.set_ylabel("median footprint MSE")
+    right.set_title("Recovery on each rung", fontsize=9)
+    x = frame.fwhms_across.to_numpy(float)
     for ax in (left, right):
+        for number, (_, part) in enumerate(passes):
+            ax.plot([], [], marker=markers[number % len(markers)], ls="none", color="black",
+                    label=f"{part.range_km.min():.0f} km, {part.elevation_deg.min():.0f} deg pass")
+        ax.set_xscale("log")
+        ax.set_xlabel("seeing FWHMs across the object")
+        ax.legend(fontsize=7, loc="center right" if ax is left else "best")
         ax.set_xticks([t for t in (3, 4, 6, 8, 12, 16, 24, 32) if np.nanmin(x) * 0.8 <= t <= np.nanmax(x) * 1.25]
                       if np.isfinite(x).any() else [])
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))

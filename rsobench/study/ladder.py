@@ -362,7 +362,8 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     passes = sorted(frame.groupby("dataset_id", sort=False), key=lambda item: item[1].range_km.min())
     markers = "os^Dv"
 
-    def lines(ax, column: str, label: str, colour: str, style: str = "-", band: bool = False) -> None:
+    def lines(ax, column: str, label: str, colour: str, style: str = "-", band: str | None = None) -> None:
+        """One line per pass of ``column``; ``band``: the input whose ``_low``/``_high`` interval is shaded."""
         for number, (_, part) in enumerate(passes):
             x, y = part.fwhms_across.to_numpy(float), part[column].to_numpy(float)
             ok = np.isfinite(x) & np.isfinite(y)
@@ -373,12 +374,12 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
             ax.plot(x[ok][order], y[ok][order], marker=marker, ls=style, color=colour, lw=1.4 if band else 1.1,
                     ms=4, label=label if number == 0 else None)
             if band:
-                ax.fill_between(x[ok][order], part[f"{column[:-5]}_low"].to_numpy(float)[ok][order],
-                                part[f"{column[:-5]}_high"].to_numpy(float)[ok][order], color=colour,
+                ax.fill_between(x[ok][order], part[f"{band}_low"].to_numpy(float)[ok][order],
+                                part[f"{band}_high"].to_numpy(float)[ok][order], color=colour,
                                 alpha=0.15, lw=0)
 
     for name in INPUTS:
-        lines(left, f"{name}_mean", name, colours[name], band=True)
+        lines(left, f"{name}_mean", name, colours[name], band=name)
     for name, style in (("none", "--"), (CLEAN, ":")):
         lines(left, f"nearest_{name}_mean", f"nearest-train ({name})", "grey", style)
     left.axhline(CHANCE_RAD, color="black", lw=0.8, ls="-.", label=f"chance {CHANCE_RAD:.2f}")

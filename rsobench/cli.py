@@ -252,7 +252,7 @@ def _reproduce(args) -> int:
 
 
 def _study(args) -> int:
-    from .study.engine import Sitting, cache_folder, parse_until, plan, plan_text, run_study
+    from .study.engine import Sitting, cache_folder, parse_until, plan, plan_text, rebuild_tables, run_study
     from .study.studies import STUDIES, get_study
 
     if args.action == "list":
@@ -274,6 +274,9 @@ def _study(args) -> int:
                       progress=not args.no_progress, borrows=tuple(Path(b) for b in study.borrows))
     if args.action == "plan":
         print(plan_text(study, sitting, plan(study, sitting)))
+        return 0
+    if args.action == "tables":
+        rebuild_tables(study, sitting)
         return 0
     run_study(study, sitting, until)
     return 0
@@ -502,8 +505,10 @@ def build_parser() -> argparse.ArgumentParser:
                                     "report). A stage is done when its outputs are in the study's board folder "
                                     "(committed for the shipped studies); big intermediates live in the cache and "
                                     "are regenerated when a pending stage needs them. 'list' the studies, 'plan' "
-                                    "one (done / pending, sizes, estimates), 'run' it (see docs/studies.md).")
-    st.add_argument("action", choices=["list", "plan", "run"], help="list the studies, show one's plan, or run it")
+                                    "one (done / pending, sizes, estimates), 'run' it, or rebuild its 'tables' "
+                                    "from the board's records alone (see docs/studies.md).")
+    st.add_argument("action", choices=["list", "plan", "run", "tables"],
+                    help="list the studies, show one's plan, run it, or rebuild its tables and report")
     st.add_argument("name", nargs="?", default=None, help="the study (rsobench study list)")
     st.add_argument("--until", default=None, metavar="DURATION",
                     help="stop at a stage boundary before this much time has passed (2h30m, 90m, 45s): no stage "

@@ -19,7 +19,8 @@ models train on) counts as done when every stage that needs it is done.
 
 :func:`run_study` runs the pending stages in order; ``until`` stops at a stage boundary
 before a deadline (it starts no stage whose estimate says it cannot finish in time),
-prints what is done and what is left, and returns. Estimates come from the measured rates
+prints what is done and what is left, and returns. :func:`rebuild_tables` runs the table and report
+stages alone, from the board's records. Estimates come from the measured rates
 of finished stages of the same kind (``<board>/study.json``, written atomically after every
 stage), else from 2-core figures. Ctrl-C keeps every finished stage; a training stopped
 half way resumes from its ``last.pt`` in the cache.
@@ -454,6 +455,25 @@ def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
     lines.append(f"  pending: {len(todo)} stages, ~{duration(left)} on this machine (measured rates of finished "
                  "stages, else 2-core figures)")
     return "\n".join(lines)
+
+
+def rebuild_tables(study: Study, sitting: Sitting) -> StudyResult:
+    """Rebuild the study's table and report stages from the records in its board, running
+    nothing else: after an upgrade changed what the tables show, or to see a study's tables
+    before it finishes (rows whose records are missing are left out). Needs no cache."""
+    start = time.perf_counter()
+    result = StudyResult()
+    ledger = Ledger(sitting.board, study.name)
+    for stage in (s for s in study.stages(sitting) if s.inputs):
+        sitting.echo(f"{stage.kind}: {stage.what}")
+        t0 = time.perf_counter()
+        stage.run(sitting)
+        ledger.finish(stage, time.perf_counter() - t0, inputs_sha256(sitting.board, stage))
+        result.ran.append(stage.key)
+    result.seconds = time.perf_counter() - start
+    sitting.echo(f"study {study.name}: {len(result.ran)} table and report stages rebuilt in "
+                 f"{duration(result.seconds)}; board {sitting.board}")
+    return result
 
 
 def run_study(study: Study, sitting: Sitting, until: float | None = None) -> StudyResult:

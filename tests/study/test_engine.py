@@ -173,3 +173,20 @@ def test_a_stage_that_found_its_work_in_the_cache_is_left_out_of_the_rates(tiny_
     entry = json.loads((board / "study.json").read_text())["stages"]["dataset/iss-tiny-1.0.0"]
     assert entry["facts"] == {"from_cache": True}
     assert engine.Ledger(board, "cards").rate("render") is None           # ~0 s for 32 frames is not a rate
+
+
+def test_tables_rebuilds_the_tables_from_the_records_alone_and_runs_nothing_else(tiny_board, tmp_path, capsys):
+    board, _, _ = tiny_board
+    board = shutil.copytree(board, tmp_path / "board")
+    before = _files(board)
+    tables = [k for k in before if "/" not in k and k.endswith((".md", ".csv")) and k != "STUDY.md"]
+    assert tables
+    for name in tables:
+        (board / name).unlink()
+    code = main(["study", "tables", "tiny", "--board", str(board), "--cache", str(tmp_path / "no-cache")])
+    assert code == 0 and "2 table and report stages rebuilt" in capsys.readouterr().out
+    after = _files(board)
+    assert {k: after.get(k) for k in tables} == {k: before[k] for k in tables}     # the same tables, from records
+    assert [k for k in before if k.startswith("records/") and after[k] != before[k]] == []
+    assert not (tmp_path / "no-cache").exists()                                      # no cache was needed
+    assert all(s.done for s in plan(get_study("tiny"), _sitting(board, tmp_path / "no-cache")))

@@ -13,7 +13,7 @@ from conftest import REPO
 
 PACKAGE = REPO / "rsobench"
 LAYERS = ("helpers", "sim", "dataset", "methods", "learn", "bench", "study", "cli")
-TOP_LEVEL = {"files": "helpers", "errors": "helpers", "seeds": "helpers", "config": "helpers", "figures": "helpers",
+TOP_LEVEL = {"files": "helpers", "errors": "helpers", "seeds": "helpers", "config": "helpers", "figures": "helpers", "machine": "helpers",
              "apply": "cli", "frames": "cli", "cli": "cli"}
 
 

@@ -25,7 +25,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .. import __version__
+from ..dataset.layout import files_sha256
 from ..files import write_json
+from ..machine import cpu_vector_units
 
 RECORD_SCHEMA_VERSION = 2
 
@@ -69,7 +71,7 @@ def new_record(manifest: dict, condition: str, split: str, task: str, method: st
         "record_schema_version": RECORD_SCHEMA_VERSION,
         "task": task,
         "dataset": {"name": manifest["name"], "version": manifest["version"], "dataset_id": manifest["dataset_id"],
-                    "spec_sha256": manifest["spec_sha256"]},
+                    "spec_sha256": manifest["spec_sha256"], "files_sha256": files_sha256(manifest)},
         "condition": condition,
         "split": split,
         "method": {"name": method, "label": label,
@@ -119,8 +121,10 @@ def hardware() -> dict:
         memory = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
     except (ValueError, OSError):
         memory = None
-    return {"cpu": cpu, "cores": os.cpu_count(), "memory_gib": round(memory, 1) if memory else None,
-            "machine": platform.machine(), "system": platform.system(), "python": platform.python_version()}
+    return {"cpu": cpu, "cpu_vector_units": cpu_vector_units(), "cores": os.cpu_count(),
+            "memory_gib": round(memory, 1) if memory else None, "machine": platform.machine(),
+            "system": platform.system(), "python": platform.python_version()}
+
 
 
 def torch_info(instance) -> dict | None:

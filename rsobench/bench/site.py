@@ -244,6 +244,7 @@ def _provenance(record: dict) -> list[tuple[str, str]]:
     checkpoint = record.get("checkpoint") or {}
     params = method.get("params", {})
     rows = [("task", record["task"]), ("dataset", dataset["dataset_id"]), ("spec sha256", dataset["spec_sha256"]),
+            ("files sha256", dataset.get("files_sha256", "- (a record from before rsobench kept it)")),
             ("condition", record["condition"]), ("split", record["split"]),
             ("method", f"{method.get('name', method['label'])} ({method['label']})"),
             ("settings", json.dumps({k: v for k, v in params.items() if k != "checkpoint"}, sort_keys=True)),

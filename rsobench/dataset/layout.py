@@ -86,6 +86,15 @@ def load_manifest(path: str | Path) -> dict:
     return json.loads((folder / MANIFEST_FILE).read_text())
 
 
+def files_sha256(manifest: dict) -> str:
+    """The fingerprint of a dataset's bytes: the sha256 of its manifest's per-file hashes.
+    Two folders of one spec have the same one when they hold the same bytes; renders of
+    one spec on CPUs with other vector units (AVX-512 or not) can differ in a few pixels."""
+    from ..files import canonical_sha256
+
+    return canonical_sha256({k: (v["sha256"] if isinstance(v, dict) else v) for k, v in manifest["files"].items()})
+
+
 def load_index(path: str | Path, condition: str | None = None):
     """The index of a finished dataset as a pandas DataFrame.
 

@@ -57,7 +57,7 @@ LR_SCHEDULES = ("constant", "cosine", "onecycle")
 ONECYCLE_WARMUP = 0.3          # share of the steps that warm the lr up (Smith & Topin 2019's default)
 ONECYCLE_DIV = 25.0            # the warm-up starts at lr / 25
 NOT_IN_LABEL = ("epochs", "preset", "weights_file")   # a run may be extended; a file is named by its sha256
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "auto")
 # settings newer than some checkpoints and baseline files: what a run did before they existed
 LATER_SETTINGS = {"precision": "fp32", "channels_last": False, "fused_adam": False}
 
@@ -97,8 +97,9 @@ class TrainSettings:
         if not isinstance(self.deterministic, bool):
             raise SpecError("deterministic", self.deterministic, "true or false")
         if self.precision not in PRECISIONS:
-            raise SpecError("precision", self.precision, "'fp32' (float32 throughout) or 'bf16' (bfloat16 autocast "
-                                                         "of the forward pass; weights, optimiser and loss in float32)")
+            raise SpecError("precision", self.precision, "'fp32' (float32 throughout), 'bf16' (bfloat16 autocast "
+                                                         "of the forward pass; weights, optimiser and loss in float32) "
+                                                         "or 'auto' (bf16 where the device computes it natively)")
         for name in ("channels_last", "fused_adam"):
             if not isinstance(getattr(self, name), bool):
                 raise SpecError(name, getattr(self, name), "true or false")
@@ -212,12 +213,25 @@ def scheduled_lr(settings: TrainSettings, progress: float) -> float:
     return 0.5 * settings.lr * (1 + math.cos(math.pi * (progress - ONECYCLE_WARMUP) / (1 - ONECYCLE_WARMUP)))
 
 
+def precision_on(settings: TrainSettings, device) -> str:
+    """The precision a run computes in on ``device``: ``fp32`` or ``bf16`` as set, and for
+    ``auto`` bf16 where the device computes bfloat16 natively (:func:`rsobench.machine.native_bf16`:
+    a CUDA GPU that supports it, a CPU with AVX-512 BF16 or AMX), else fp32. Elsewhere
+    bfloat16 is emulated: a U-Net step of the cpu preset was ~10x slower than in float32 on
+    an AVX2 CPU, where it is 2.3x faster on AVX-512 BF16."""
+    from ..machine import native_bf16
+
+    if settings.precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return settings.precision
+
+
 def autocast(settings: TrainSettings, device):
-    """The autocast of a run's training forward passes: bfloat16 with ``precision =
-    "bf16"`` (weights, gradients and the optimiser stay in float32), none with ``fp32``."""
+    """The autocast of a run's training forward passes: bfloat16 where :func:`precision_on`
+    says bf16 (weights, gradients and the optimiser stay in float32), none for fp32."""
     import torch
 
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=settings.precision == "bf16")
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision_on(settings, device) == "bf16")
 
 
 def seeded_model(build, seed: int):
@@ -296,7 +310,7 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
     resumed_from = 0
     if last_path.exists():
         previous = load_checkpoint(last_path, "checkpoint", job.method)
-        _check_resumable(previous, job.provenance, settings, last_path, job.method)
+        _check_resumable(previous, job.provenance, settings, last_path, job.method, precision_on(settings, device))
         job.model.load_state_dict(previous["model_state"])
         state = {k: previous[k] for k in state}
         if "optimizer_state" in previous:
@@ -360,7 +374,7 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                           "optimizer_state": _cpu(optimizer.state_dict()), **state, "selection": job.selection,
                           "settings": asdict(settings),
                           "versions": {"rsobench": __version__, "torch": str(torch.__version__)},
-                          "device": str(device)}
+                          "device": str(device), "precision_ran": precision_on(settings, device)}
             if improved:           # for inference: the optimiser's state (2/3 of a ResNet's file) stays in last.pt
                 save_checkpoint(best_path, {k: v for k, v in checkpoint.items() if k != "optimizer_state"})
             save_checkpoint(last_path, checkpoint)
@@ -372,10 +386,13 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
                        state["best_val"], state["stale_epochs"] >= settings.patience, resumed_from)
 
 
-def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, path: Path, method: str) -> None:
-    """A ``last.pt`` must be of this very run (dataset, condition, inputs, settings). A
-    setting that the checkpoint predates counts as what the run did before the setting
-    existed: its value in ``LATER_SETTINGS`` (e.g. ``precision = "fp32"``), else the
+def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, path: Path, method: str,
+                     precision: str) -> None:
+    """A ``last.pt`` must be of this very run (dataset, condition, inputs, settings), and
+    go on in the precision it ran in (``precision``: :func:`precision_on` here; an ``auto``
+    run is not continued in float32 on a machine without native bfloat16, nor the other
+    way). A setting that the checkpoint predates counts as what the run did before the
+    setting existed: its value in ``LATER_SETTINGS`` (e.g. ``precision = "fp32"``), else the
     preset's default."""
     same_data = all(previous.get(k) == v for k, v in provenance.items() if k != "method")
     defaults = asdict(train_settings(method, {"preset": settings.preset}, seed=settings.seed))
@@ -385,6 +402,12 @@ def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, 
         named = f" ({', '.join(other)} there)" if other else ""
         raise SpecError("--out", str(path.parent), f"a folder without another run's checkpoint: this last.pt is of "
                                                    f"other data or settings{named}; remove it or choose another --out")
+    ran_in = previous.get("precision_ran", previous.get("settings", {}).get("precision", "fp32"))
+    if ran_in != precision:
+        raise SpecError("--out", str(path.parent), f"a run that goes on in the precision it ran in: this last.pt "
+                                                   f"trained in {ran_in} and this machine would go on in {precision}; "
+                                                   "continue it on a machine like the first, or remove it to train "
+                                                   "again")
 
 
 def _finished(state: dict, settings) -> bool:

@@ -77,7 +77,7 @@ class TrainedMethod:
         self.checkpoint_sha256 = sha256_file(checkpoint)
         self.frame_size = tuple(data["frame_size"]) if "frame_size" in data else None   # (height, width)
         self.training = {k: data.get(k) for k in ("dataset", "condition", "input", "epoch", "best_epoch", "selection",
-                                                  "best_val", "settings", "backbone_weights")}
+                                                  "best_val", "settings", "backbone_weights", "precision_ran")}
         self.training["budget"] = training_budget(Path(checkpoint), data)
         self.checkpoint_info = {"path": str(checkpoint), "sha256": self.checkpoint_sha256, **self.training}
         # the settings the run changed from its preset: the label names them as the run folder does

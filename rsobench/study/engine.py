@@ -225,10 +225,10 @@ def dataset_card(folder: Path) -> dict:
     and the observation's facts that tables quote: range, elevation, airmass and object
     size (``geometry``) and per condition the built ePSF's FWHM, the spec's figure and how
     many FWHMs span the object (``conditions``)."""
+    from ..dataset.layout import files_sha256
     from ..sim.units import airmass
 
     manifest = json.loads((folder / "manifest.json").read_text())
-    files = {k: (v["sha256"] if isinstance(v, dict) else v) for k, v in manifest["files"].items()}
     geo, scale = manifest["geometry"], manifest["camera"]["pixel_scale_arcsec"]
     span = float(geo["object_span_px"])
     conditions = {}
@@ -239,7 +239,7 @@ def dataset_card(folder: Path) -> dict:
                             "fwhms_across": span / fwhm_px if fwhm_px else None,
                             "kernel_px": facts["psf"].get("kernel_px")}
     return {"dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"],
-            "counts": manifest["counts"], "splits": manifest.get("splits"), "files_sha256": canonical_sha256(files),
+            "counts": manifest["counts"], "splits": manifest.get("splits"), "files_sha256": files_sha256(manifest),
             "geometry": {"time_utc": geo.get("time_utc"), "range_m": geo["range_m"],
                          "elevation_deg": geo["elevation_deg"], "airmass": airmass(geo["elevation_deg"]),
                          "phase_angle_deg": geo.get("phase_angle_deg"), "object_span_px": span,

@@ -262,6 +262,19 @@ def test_classical_evaluation_imports_no_torch_bpy_or_astropy(tiny_dataset, tmp_
     assert run.stdout.strip().splitlines()[-1] == "[]"
 
 
+def test_a_record_names_the_bytes_it_was_scored_on_and_the_cpus_vector_units(tiny_dataset, tmp_path):
+    from rsobench.files import canonical_sha256
+
+    record = evaluate("none", tiny_dataset, split="test", out=tmp_path, progress=False).record
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    on_disk = {rel: sha256_file(tiny_dataset / rel) for rel in manifest["files"]}     # hashed again, from the files
+    assert record["dataset"]["files_sha256"] == canonical_sha256(on_disk)
+    units = record["hardware"]["cpu_vector_units"]
+    flags = next(line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags"))
+    assert units == [u for u in ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512_bf16", "avx512_vnni", "amx_bf16")
+                     if u in flags]
+
+
 def test_git_commit_marks_a_dirty_tree():
     commit = git_commit()
     assert commit is None or re.fullmatch(r"[0-9a-f]{40}(-dirty)?", commit)

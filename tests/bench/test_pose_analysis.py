@@ -16,7 +16,8 @@ from rsobench.bench.records import new_record, record_path, write_record
 from rsobench.dataset.layout import ROTATION_COLUMNS
 from rsobench.files import write_parquet
 
-MANIFEST = {"name": "iss-synthetic", "version": "1.0.0", "dataset_id": "iss-synthetic-1.0.0", "spec_sha256": "ab" * 32}
+MANIFEST = {"name": "iss-synthetic", "version": "1.0.0", "dataset_id": "iss-synthetic-1.0.0", "spec_sha256": "ab" * 32,
+            "files": {"clean/000000.exr": "cd" * 32}}
 SPLIT = ("nominal", "test")
 STEM = "iss-synthetic-1.0.0-nominal-test"
 

@@ -10,14 +10,15 @@ import torch
 from rsobench.errors import SpecError
 from rsobench.learn.checkpoint import load_checkpoint, save_checkpoint
 from rsobench.learn.rotations import rotation_loss, to_rotation
-from rsobench.learn.train import LATER_SETTINGS, run_label, train, train_settings
+from rsobench.learn.recovery import UNetRecovery
+from rsobench.learn.train import LATER_SETTINGS, precision_on, run_label, train, train_settings
 
 FP32 = {"precision": "fp32", "channels_last": False, "fused_adam": False}
 BF16 = {"precision": "bf16", "channels_last": True, "fused_adam": True, "deterministic": False}
 
 
 def test_precision_settings_name_the_field_the_value_and_what_is_allowed():
-    with pytest.raises(SpecError, match="precision = 'fp16': 'fp32' \\(float32 throughout\\) or 'bf16'"):
+    with pytest.raises(SpecError, match="precision = 'fp16': 'fp32' \\(float32 throughout\\), 'bf16' .* or 'auto'"):
         train_settings("unet", {"precision": "fp16"})
     with pytest.raises(SpecError, match="channels_last = 'yes': true or false"):
         train_settings("resnet18-svd", {"channels_last": "yes"})
@@ -81,3 +82,23 @@ def test_a_checkpoint_that_predates_the_settings_resumes_as_fp32(tiny_dataset, t
     save_checkpoint(target / "last.pt", data)
     with pytest.raises(SpecError, match="other data or settings \\(.*precision = 'fp32'.* there\\); remove it"):
         train("unet", tiny_dataset, epochs=2, params={"crop_px": 32, **BF16}, out=tmp_path / "old", **settings)
+
+
+def test_auto_precision_is_bf16_only_where_the_cpu_computes_it_natively_and_the_run_says_which(tiny_dataset,
+                                                                                                 tmp_path):
+    flags = next(line.split(":", 1)[1].split() for line in open("/proc/cpuinfo") if line.startswith("flags"))
+    native = "avx512_bf16" in flags or "amx_bf16" in flags                  # read here, not through rsobench
+    expected = "bf16" if native else "fp32"
+    settings = train_settings("unet", {"crop_px": 32, "precision": "auto"})
+    assert train_settings("unet").precision == "auto"                        # the cpu preset's
+    assert precision_on(settings, torch.device("cpu")) == expected
+    assert precision_on(train_settings("unet", {"precision": "bf16"}), torch.device("cpu")) == "bf16"   # forced
+    common = dict(batch_size=8, params={"crop_px": 32, "precision": "auto"}, results=tmp_path / "r", progress=False)
+    first = train("unet", tiny_dataset, epochs=1, out=tmp_path / "runs", **common)
+    data = {k: v for k, v in load_checkpoint(first.last).items() if k != "format"}
+    assert data["precision_ran"] == expected and data["settings"]["precision"] == "auto"
+    assert UNetRecovery(checkpoint=str(first.best), device="cpu").checkpoint_info["precision_ran"] == expected
+    other = "fp32" if native else "bf16"
+    save_checkpoint(first.last, {**data, "precision_ran": other})            # as if trained on another machine
+    with pytest.raises(SpecError, match=f"trained in {other} and this machine would go on in {expected}"):
+        train("unet", tiny_dataset, epochs=2, out=tmp_path / "runs", **common)

@@ -2,7 +2,7 @@
 bfloat16 natively. Two machines both called "AMD EPYC" can differ here, and it changes
 what runs compute (Cycles picks its kernels by them, so renders of one spec can differ in a
 few pixels) and how fast (bfloat16 without AVX-512 BF16 or AMX is emulated: a U-Net step
-was ~10x slower than in float32 on a 2-core AVX2 machine)."""
+was 7.4x slower than in float32 on a 2-core AVX2 machine, ``benchmarks/bench_bf16_step.py``)."""
 
 from __future__ import annotations
 

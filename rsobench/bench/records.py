@@ -126,7 +126,6 @@ def hardware() -> dict:
             "system": platform.system(), "python": platform.python_version()}
 
 
-
 def torch_info(instance) -> dict | None:
     """torch's version and the device a torch method ran on, or None for a method that
     runs no torch. A torch method says so with a ``device`` attribute (``"cpu"``,

@@ -217,8 +217,8 @@ def precision_on(settings: TrainSettings, device) -> str:
     """The precision a run computes in on ``device``: ``fp32`` or ``bf16`` as set, and for
     ``auto`` bf16 where the device computes bfloat16 natively (:func:`rsobench.machine.native_bf16`:
     a CUDA GPU that supports it, a CPU with AVX-512 BF16 or AMX), else fp32. Elsewhere
-    bfloat16 is emulated: a U-Net step of the cpu preset was ~10x slower than in float32 on
-    an AVX2 CPU, where it is 2.3x faster on AVX-512 BF16."""
+    bfloat16 is emulated: a U-Net step of the cpu preset was 7.4x slower than in float32 on
+    an AVX2 CPU (``benchmarks/bench_bf16_step.py``), where it is 2.3x faster on AVX-512 BF16."""
     from ..machine import native_bf16
 
     if settings.precision == "auto":

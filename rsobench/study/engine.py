@@ -476,6 +476,33 @@ def rebuild_tables(study: Study, sitting: Sitting) -> StudyResult:
     return result
 
 
+def checkpoints_to_keep(study: Study, sitting: Sitting) -> list[str]:
+    """Checkpoints in the board (``checkpoints/...``) that pending stages still need.
+
+    They are git-ignored; a work tree laid anew without them retrains them, and a retrained
+    U-Net is another network (training is not bit-reproducible across CPUs), so the stages
+    still to come would see another one than the records already made. A sitting that ends
+    here names them, to be committed with ``git add -f``.
+    """
+    statuses = {s.stage.key: s for s in plan(study, sitting)}
+    keep = []
+    for status in statuses.values():
+        stage = status.stage
+        pending_users = [k for k in stage.needed_by if k in statuses and not statuses[k].done]
+        if pending_users:
+            keep += [o for o in stage.outputs if o.startswith("checkpoints/") and (sitting.board / o).is_file()]
+    return keep
+
+
+def _say_what_to_keep(study: Study, sitting: Sitting) -> None:
+    keep = checkpoints_to_keep(study, sitting)
+    if keep:
+        sitting.echo("  pending stages restore with these checkpoints: commit them (git add -f), or a new machine "
+                     "trains them again and the rest of the study sees other networks:")
+        for relative in keep:
+            sitting.echo(f"    {sitting.board / relative}")
+
+
 def run_study(study: Study, sitting: Sitting, until: float | None = None) -> StudyResult:
     """Run the study's pending stages in order (see the module docstring).
 
@@ -522,6 +549,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 for rest in todo[i - 1:]:
                     sitting.echo(f"  left: {rest.kind:8s} {rest.what} "
                                  f"(~{duration(estimate(rest, ledger, rest.key in sources))})")
+                _say_what_to_keep(study, sitting)
                 result.seconds = time.perf_counter() - start
                 return result
             sitting.echo(f"[{i}/{len(todo)}] {stage.kind}: {stage.what} (~{duration(expected)}; "
@@ -540,6 +568,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
             except KeyboardInterrupt:
                 sitting.echo(f"interrupted during {stage.key}: {len(result.ran)} stages finished in this sitting "
                              "are kept; run the same command again to finish it")
+                _say_what_to_keep(study, sitting)
                 raise
             seconds = time.perf_counter() - t0
             missing = [o for o in stage.outputs if not (sitting.board / o).is_file()]

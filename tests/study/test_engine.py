@@ -103,6 +103,30 @@ def test_ctrl_c_exits_130_keeps_finished_stages_and_the_next_run_finishes(tmp_pa
     assert calls == ["a", "b", "b", "c"]                                    # a is not rerun
 
 
+def test_a_sitting_that_stops_names_the_checkpoints_pending_stages_restore_with(tmp_path, monkeypatch, capsys):
+    def u(sitting):
+        (sitting.board / "checkpoints/u").mkdir(parents=True)
+        (sitting.board / "checkpoints/u/best.pt").write_bytes(b"weights")
+
+    def p(sitting):
+        if not calls:
+            calls.append("p")
+            raise KeyboardInterrupt
+        (sitting.board / "p.txt").write_text("p")
+
+    calls: list[str] = []
+    stages = [Stage("u", "train", "a U-Net", ("checkpoints/u/best.pt",), u, needed_by=("p",)),
+              Stage("p", "train", "a pose model on its restorations", ("p.txt",), p)]
+    monkeypatch.setitem(STUDIES, "toy", Study("toy", "two stages", "unused", (0,), lambda sitting: stages))
+    args = ["study", "run", "toy", "--board", str(tmp_path), "--cache", str(tmp_path / "cache")]
+    assert main(args) == 130
+    out = capsys.readouterr().out
+    assert "commit them (git add -f)" in out and str(tmp_path / "checkpoints/u/best.pt") in out
+    assert main(args) == 0 and "git add -f" not in capsys.readouterr().out
+    sitting = Sitting(STUDIES["toy"], tmp_path, tmp_path / "cache", (0,))
+    assert engine.checkpoints_to_keep(STUDIES["toy"], sitting) == []     # nothing left needs it
+
+
 @pytest.mark.parametrize("argv, message", [
     (["study", "plan", "nope"], "study = 'nope': one of tiny"),
     (["study", "run", "tiny", "--until", "soon"], "--until = 'soon': a duration such as 2h30m"),

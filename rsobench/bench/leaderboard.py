@@ -25,7 +25,8 @@ condition and split, with ``<stem> = <dataset_id>-<condition>-<split>``:
   marked and never ranked; ``<stem>-pose-violins.png``: one panel per pose method, one
   violin per recovery variant (seeds pooled), the oracle last and shaded;
 - ``<stem>-pose-paired.{md,csv}``: for each pose method and recovery variant against
-  ``none`` (and against ``clean``), the paired difference of angular error on the same
+  ``none`` (and against ``clean``), and for the variant of lowest mean error against each
+  other variant, the paired difference of angular error on the same
   test images, pooled over seeds, with its bootstrap interval and a verdict
   (:mod:`rsobench.bench.compare`);
 - ``<stem>-pose-errors.{md,csv}``: per pose record, the share of errors above 150 degrees
@@ -284,9 +285,25 @@ def measurable_gaps(frame: pd.DataFrame, paired: pd.DataFrame) -> pd.DataFrame:
     return frame
 
 
+def _best_variant(groups: dict, samples: dict, label: str) -> tuple[str, list[str]]:
+    """The recovery variant of ``label`` (not ``none``, not the oracle) with the lowest mean
+    angular error on the images all its variants share, seeds pooled, and the others."""
+    variants = sorted(recovery for (method, recovery), group in groups.items()
+                      if method == label and recovery != "none" and not is_oracle(group[0]))
+    if len(variants) < 2:
+        return "", []
+    rows = {v: [samples[_run(r)] for r in groups[(label, v)]] for v in variants}
+    ids = shared_images(*rows.values())
+    if not len(ids):
+        return "", []
+    best = min(variants, key=lambda v: error_matrix(rows[v], ids).mean())
+    return best, [v for v in variants if v != best]
+
+
 def paired_frame(groups: dict, samples: dict) -> pd.DataFrame:
-    """For each method, each recovery variant against ``none`` and against the oracle, and
-    the oracle against ``none`` (the gap): the paired difference of angular error on the
+    """For each method, each recovery variant against ``none`` and against the oracle, the
+    oracle against ``none`` (the gap), and the best variant (lowest mean error) against each
+    other one (is it measurably the best?): the paired difference of angular error on the
     shared test images, seeds pooled (:func:`rsobench.bench.compare.paired_difference`)."""
     pairs = []
     for (label, recovery), group in groups.items():
@@ -295,6 +312,9 @@ def paired_frame(groups: dict, samples: dict) -> pd.DataFrame:
         else:
             pairs += [(label, recovery, reference) for reference in ("none", ORACLE)
                       if recovery not in ("none", reference)]
+    for label in sorted({method for method, _ in groups}):
+        best, others = _best_variant(groups, samples, label)
+        pairs += [(label, best, other) for other in others]
     rows = []
     for label, recovery, reference in sorted(pairs, key=lambda p: is_oracle(groups[p[:2]][0])):
         if (label, reference) not in groups:
@@ -441,6 +461,8 @@ def paired_markdown(frame: pd.DataFrame, title: str) -> str:
              f"[{row.low:+.3f}, {row.high:+.3f}]", row.verdict] for _, row in frame.iterrows()]
     return _markdown(title, head, body, "Paired on the same test images: the variant's angular error minus the "
                                         "reference's, averaged over images and seeds (negative: lower error). "
+                                        "Rows against another recovery variant compare the variant of lowest "
+                                        "mean error with each other one. "
                                         "The interval is a bootstrap that resamples the images (jointly) and each "
                                         "row's seeds (rsobench.bench.compare).")
 

@@ -311,3 +311,29 @@ def test_gap_closed_only_where_the_oracle_is_measurably_better():
     out = measurable_gaps(frame, paired)
     assert out.gap_closed.iloc[0] == 0.5 and np.isnan(out.gap_closed.iloc[2])
     assert frame.gap_closed.iloc[2] == 1.7                      # the input is left as it was
+
+
+def test_the_best_recovery_variant_is_compared_with_each_other_one_on_the_same_images():
+    from rsobench.bench.compare import paired_difference
+    from rsobench.bench.leaderboard import paired_frame
+
+    rng = np.random.default_rng(7)
+    ids = np.arange(50)
+    offsets = {"none": 1.0, "gk-tikhonov": 0.8, "unet-cpu": 0.5, "gk-unet-cpu": 0.55, "clean": 0.3}
+    groups, samples, errors = {}, {}, {}
+    for recovery, offset in offsets.items():
+        groups["m", recovery] = []
+        errors[recovery] = offset + rng.uniform(0, 0.2, (3, len(ids)))
+        for seed in range(3):
+            record = {"method": {"label": f"m-{seed}"}, "recovery": {"label": recovery}}
+            groups["m", recovery].append(record)
+            samples[f"m-{seed}", recovery] = pd.DataFrame({"sample_id": ids, "angular_error": errors[recovery][seed]})
+    paired = paired_frame(groups, samples).set_index(["recovery", "reference"])
+    against_variants = paired[[r not in ("none", "clean") for r in paired.index.get_level_values("reference")]]
+    assert set(against_variants.index) == {("unet-cpu", "gk-tikhonov"), ("unet-cpu", "gk-unet-cpu")}  # the best: unet
+    row = paired.loc[("unet-cpu", "gk-unet-cpu")]
+    direct = paired_difference(errors["unet-cpu"], errors["gk-unet-cpu"])
+    assert (row.difference, row.low, row.high) == pytest.approx((direct.mean, direct.low, direct.high))
+    assert row.verdict == direct.verdict
+    assert row.difference == pytest.approx(-0.05, abs=0.03) and row.verdict == "helps"
+    assert paired.loc[("unet-cpu", "none")].verdict == "helps"

@@ -488,8 +488,7 @@ def checkpoints_to_keep(study: Study, sitting: Sitting) -> list[str]:
     keep = []
     for status in statuses.values():
         stage = status.stage
-        pending_users = [k for k in stage.needed_by if k in statuses and not statuses[k].done]
-        if pending_users:
+        if any(k in statuses and not statuses[k].done for k in stage.needed_by):
             keep += [o for o in stage.outputs if o.startswith("checkpoints/") and (sitting.board / o).is_file()]
     return keep
 
@@ -497,8 +496,8 @@ def checkpoints_to_keep(study: Study, sitting: Sitting) -> list[str]:
 def _say_what_to_keep(study: Study, sitting: Sitting) -> None:
     keep = checkpoints_to_keep(study, sitting)
     if keep:
-        sitting.echo("  pending stages restore with these checkpoints: commit them (git add -f), or a new machine "
-                     "trains them again and the rest of the study sees other networks:")
+        sitting.echo("  pending stages restore with these checkpoints: commit them (git add -f) unless they are, or a "
+                     "new machine trains them again and the rest of the study sees other networks:")
         for relative in keep:
             sitting.echo(f"    {sitting.board / relative}")
 

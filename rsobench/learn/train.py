@@ -123,6 +123,8 @@ class TrainResult:
     best_val: float
     stopped_early: bool
     resumed_from: int
+    precision: str            # what the forward passes computed in: fp32 or bf16 (:func:`precision_on`)
+    device: str               # where it trained: cpu, cuda:0
 
 
 def job_class(method: str):
@@ -383,7 +385,8 @@ def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:
         torch.use_deterministic_algorithms(saved_flags[0])
         torch.backends.mkldnn.enabled = saved_flags[1]
     return TrainResult(run_dir, best_path, last_path, log_path, state["epoch"], state["best_epoch"], job.selection,
-                       state["best_val"], state["stale_epochs"] >= settings.patience, resumed_from)
+                       state["best_val"], state["stale_epochs"] >= settings.patience, resumed_from,
+                       precision_on(settings, device), str(device))
 
 
 def _check_resumable(previous: dict, provenance: dict, settings: TrainSettings, path: Path, method: str,

@@ -265,16 +265,21 @@ def parse_until(text: str | None) -> float | None:
 
 class Ledger:
     """``<board>/study.json``: each finished stage's kind, size, measured seconds and, for
-    tables and reports, the fingerprint of the files they were built from."""
+    tables and reports, the fingerprint of the files they were built from; and the
+    sittings that ran them (when each began and ended, on what CPU, how many stages), so a
+    report can say how many sittings and hours a study took."""
 
     def __init__(self, board: Path, study: str):
         self.path = board / LEDGER_FILE
         self.study = study
         self.entries: dict = {}
+        self.sittings: list[dict] = []
+        self._sitting: dict | None = None        # this sitting's entry, once a stage finished
         if self.path.is_file():
             try:
                 data = json.loads(self.path.read_text())
                 self.entries = data["stages"]
+                self.sittings = list(data.get("sittings", []))
             except (ValueError, KeyError, TypeError):
                 raise SpecError(str(self.path), "unreadable", "the study ledger rsobench writes (JSON with "
                                                               "'stages'); restore it from git") from None
@@ -282,11 +287,27 @@ class Ledger:
                 raise SpecError(str(self.path), data.get("study"), f"the ledger of study {study!r}: this board is "
                                                                    "another study's; choose another --board")
 
+    def begin_sitting(self, machine: dict) -> None:
+        """Start counting a sitting on ``machine`` (:func:`rsobench.bench.records.hardware`);
+        it enters the ledger when its first stage finishes."""
+        now = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        self._sitting = {"started_utc": now, "ended_utc": now, "cpu": machine.get("cpu"),
+                         "cpu_vector_units": machine.get("cpu_vector_units"), "cores": machine.get("cores"),
+                         "stages": 0, "stage_seconds": 0.0}
+
     def finish(self, stage: Stage, seconds: float, inputs_sha256: str | None, facts: dict | None = None) -> None:
+        now = datetime.now(timezone.utc).isoformat(timespec="seconds")
         self.entries[stage.key] = {"kind": stage.kind, "rate": stage.rate, "units": stage.units,
                                    "seconds": round(seconds, 3), "inputs_sha256": inputs_sha256, "facts": facts or {},
-                                   "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds")}
-        write_json(self.path, {"study": self.study, "stages": dict(sorted(self.entries.items()))})
+                                   "finished_utc": now}
+        if self._sitting is not None:
+            if not self._sitting["stages"]:
+                self.sittings.append(self._sitting)
+            self._sitting.update(ended_utc=now, stages=self._sitting["stages"] + 1,
+                                 stage_seconds=round(self._sitting["stage_seconds"] + seconds, 3))
+            self.entries[stage.key]["sitting"] = len(self.sittings)
+        data = {"study": self.study, "stages": dict(sorted(self.entries.items()))}
+        write_json(self.path, {**data, "sittings": self.sittings} if self.sittings else data)
 
     def rate(self, name: str) -> float | None:
         """Measured seconds per unit of the finished stages of rate ``name`` that did their
@@ -437,6 +458,35 @@ def duration(seconds: float | None) -> str:
     return f"{seconds / 3600:.1f} h"
 
 
+def _vector_class(units: list[str] | None) -> str:
+    """The widest of a CPU's vector units that changes what rsobench computes."""
+    units = units or []
+    for unit, name in (("avx512_bf16", "AVX-512 BF16"), ("avx512f", "AVX-512"), ("avx2", "AVX2")):
+        if unit in units:
+            return name
+    return "unknown vector units" if not units else units[-1]
+
+
+def sittings_markdown(sittings: list[dict]) -> list[str]:
+    """The ledger's sittings as a Markdown table (began, ended, hours, CPU, stages run and
+    their measured time), then the total; empty for a ledger that predates them."""
+    if not sittings:
+        return []
+    lines = ["| Sitting | Began (UTC) | Ended (UTC) | Hours | CPU | Stages | Stage time |",
+             "|---|---|---|---|---|---|---|"]
+    hours = 0.0
+    for n, s in enumerate(sittings, 1):
+        began, ended = (datetime.fromisoformat(s[k]) for k in ("started_utc", "ended_utc"))
+        span = (ended - began).total_seconds() / 3600
+        hours += span
+        cpu = f"{s.get('cpu') or '?'}, {_vector_class(s.get('cpu_vector_units'))}, {s.get('cores') or '?'} cores"
+        lines.append(f"| {n} | {s['started_utc'][:16].replace('T', ' ')} | {s['ended_utc'][:16].replace('T', ' ')} "
+                     f"| {span:.2f} | {cpu} | {s['stages']} | {duration(s['stage_seconds'])} |")
+    count = f"{len(sittings)} sitting{'s' if len(sittings) > 1 else ''}"
+    return [*lines, "", f"{count}, {hours:.1f} h from each one's start to its last finished stage (a dataset that "
+                        "a sitting rendered again counts in its hours, not in a stage's time)."]
+
+
 def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
     """The plan as the CLI prints it: one line per stage, then what is left."""
     ledger = Ledger(sitting.board, study.name)
@@ -516,6 +566,8 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
     KeyboardInterrupt
         On Ctrl-C, after saying which stage was stopped (finished stages are kept).
     """
+    from ..bench.records import hardware
+
     start = time.perf_counter()
     deadline = None if until is None else start + until
     result = StudyResult()
@@ -523,6 +575,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
     result.done_before = [s.stage.key for s in statuses if s.done]
     sitting.echo(plan_text(study, sitting, statuses))
     ledger = Ledger(sitting.board, study.name)
+    ledger.begin_sitting(hardware())
     while True:
         todo = [s.stage for s in statuses if not s.done]
         sources = {s.stage.key: s.source for s in statuses if s.source is not None}

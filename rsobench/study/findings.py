@@ -44,6 +44,7 @@ from ..bench.compare import (PairedDifference, error_matrix, paired_difference, 
                              unpaired_difference)
 from ..bench.leaderboard import is_oracle, latest_records, pose_groups
 from ..bench.metrics import PAPER_PEAK
+from .engine import sittings_markdown
 from .protocols import PROTOCOLS
 
 RECIPE = "resnet18-svd-cpu"
@@ -548,22 +549,26 @@ def stage_times(ledger: dict) -> list[str]:
 
 
 def training_budgets(ledger: dict) -> list[str]:
-    """The budget of each model the run trained (samples and epochs), from the ledger."""
+    """The budget of each model the run trained (samples and epochs) and what it ran in
+    (precision and device: bfloat16 steps are the faster trainer's), from the ledger."""
     counts: dict[tuple, int] = {}
     for key, entry in ledger.items():
         if entry["kind"] != "train":
             continue
-        model = entry["outputs"]["model"]
-        row = (entry["protocol"], model, entry["units"], entry["outputs"]["epochs"])
+        facts = entry["outputs"]
+        ran = f"{facts['precision']} on {facts['device']}" if "precision" in facts else "not recorded"
+        row = (entry["protocol"], facts["model"], entry["units"], facts["epochs"], ran)
         counts[row] = counts.get(row, 0) + 1
-    body = [[protocol, model, f"{samples:,}", str(epochs), str(n)]
-            for (protocol, model, samples, epochs), n in sorted(counts.items())]
-    return _table(["Protocol", "Model", "Samples a training", "Epochs", "Trainings"], body)
+    body = [[protocol, model, f"{samples:,}", str(epochs), ran, str(n)]
+            for (protocol, model, samples, epochs, ran), n in sorted(counts.items())]
+    return _table(["Protocol", "Model", "Samples a training", "Epochs", "Ran in", "Trainings"], body)
 
 
 def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger: dict | None = None,
-                   not_run: list[str] | None = None, folders: dict | None = None) -> Path:
-    """Write ``<out>/REPORT.md`` from the records of ``datasets`` (protocol -> dataset id)."""
+                   not_run: list[str] | None = None, folders: dict | None = None,
+                   sittings: list[dict] | None = None) -> Path:
+    """Write ``<out>/REPORT.md`` from the records of ``datasets`` (protocol -> dataset id),
+    with the stage times and budgets of ``ledger`` and the ``sittings`` that ran them."""
     results, out = Path(results), Path(out)
     protocols = {p: load_protocol(results, p, d, (folders or {}).get(p)) for p, d in datasets.items()}
     claims = findings(protocols)
@@ -596,6 +601,8 @@ def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger:
                   "Learned pose models train for a budget of samples (the CPU recipe's 40,000 on the paper's grid, "
                   "scaled by the frames on a reduced one), the U-Nets for at least one epoch:", "",
                   *training_budgets(ledger), ""]
+    if sittings:
+        lines += ["## Sittings", "", *sittings_markdown(sittings), ""]
     if not_run:
         lines += ["## Not run here", "", *(f"- {line}" for line in not_run), ""]
     path = out / "REPORT.md"

@@ -195,9 +195,9 @@ class PaperPlan:
             build_leaderboard(records, sitting.board, datasets.values())
             if "rsobench" in datasets:
                 write_learning_curve(records, sitting.board, datasets["rsobench"])
-            ledger = Ledger(sitting.board, sitting.study.name).entries
+            ledger = Ledger(sitting.board, sitting.study.name)
             entries = {}
-            for key, entry in ledger.items():
+            for key, entry in ledger.entries.items():
                 protocol = next((p for p, d in datasets.items() if f"/{d}/" in f"/{key}/"), None)
                 if protocol is not None:
                     entries[key] = {"protocol": protocol, "kind": entry["kind"], "seconds": entry["seconds"],
@@ -206,7 +206,7 @@ class PaperPlan:
             for p, spec in specs.items():
                 cached, card = dataset_folder(spec, sitting.data), sitting.board / "datasets" / f"{spec.dataset_id}.json"
                 folders[p] = cached if (cached / "manifest.json").is_file() else card if card.is_file() else None
-            write_findings(records, sitting.board, datasets, entries, self.not_run, folders)
+            write_findings(records, sitting.board, datasets, entries, self.not_run, folders, ledger.sittings)
 
         return Stage("report/paper", "report", "the tables, the learning curve and REPORT.md", ("REPORT.md",), run,
                      inputs=inputs)

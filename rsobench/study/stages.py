@@ -18,7 +18,8 @@ from typing import Callable
 from ..bench.records import record_label, record_path
 from ..files import write_json
 from ..methods.store import CLEAN, method_label
-from .engine import DATASET_CARDS, LEDGER_FILE, Ledger, Sitting, Stage, dataset_card, duration
+from .engine import (DATASET_CARDS, LEDGER_FILE, Ledger, Sitting, Stage, dataset_card, duration,
+                     sittings_markdown)
 
 RECORDS = "records"
 
@@ -41,6 +42,13 @@ def first_condition(spec) -> str:
 def budget_epochs(samples: int, train_images: int) -> int:
     """Epochs (at least 1) of a training budget of ``samples`` on ``train_images``."""
     return max(1, math.ceil(samples / max(train_images, 1)))
+
+
+def training_facts(result, model: str) -> dict:
+    """What the ledger keeps of a training (a :class:`rsobench.learn.train.TrainResult`):
+    its epochs, the model's name in reports, and where and in what precision it ran, so a
+    report says which models the faster trainer's bfloat16 steps trained."""
+    return {"epochs": result.epochs, "model": model, "precision": result.precision, "device": result.device}
 
 
 def _epochs(sitting: Sitting, folder: Path, epochs: int | None, samples: int | None, train_samples: int = 0):
@@ -152,7 +160,7 @@ def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by
         sitting.note_training(result)
         sitting.publish_file(result.log, str(Path(checkpoint).with_name("log.csv")))
         sitting.publish_file(result.best, checkpoint)
-        return {"epochs": result.epochs, "model": method}
+        return training_facts(result, method)
 
     what = f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs)"
     return Stage(f"train/{spec.dataset_id}/{condition}/{Path(checkpoint).parent.name}", "train", what,
@@ -210,7 +218,7 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
              for t, c in targets]
     outputs = tuple(f for _, pair in files for f in pair)
 
-    def run(sitting: Sitting) -> None:
+    def run(sitting: Sitting) -> dict:
         result = train(method, sitting.dataset(spec), condition=condition, epochs=epochs, seed=seed,
                        out=sitting.checkpoints, results=sitting.results, device=sitting.device,
                        progress=sitting.progress, noise=noise)
@@ -219,6 +227,7 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
             sitting.publish_record(evaluate(method, sitting.dataset(target), condition=target_condition,
                                             params={"checkpoint": str(result.best)}, out=sitting.results,
                                             progress=sitting.progress, noise=noise))
+        return training_facts(result, method)
 
     where = f"{targets[0][0].dataset_id}/{targets[0][1]}" if len(targets) == 1 else f"{len(targets)} columns"
     return Stage(f"train/{spec.dataset_id}/{condition}/{run_label(method, settings)}", "train",
@@ -268,7 +277,7 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
                                             recovery=variant, recovery_params=inputs if target is spec else {},
                                             params={"checkpoint": str(result.best), "device": sitting.device},
                                             out=sitting.results, progress=sitting.progress, noise=noise))
-        return {"epochs": result.epochs, "model": model or method}
+        return training_facts(result, model or method)
 
     tag = f" [{', '.join(f'{k}={v}' for k, v in sorted(params.items()))}]" if params else ""
     what = f"train {method} on {variant} of {spec.dataset_id}/{condition}{tag}, seed {seed} ({settings.epochs} epochs)"
@@ -378,6 +387,8 @@ def report_stage(inputs: tuple[str, ...], command: Callable[[Sitting], str]) -> 
         lines += ["", f"Measured time of the stages: {duration(total)} on the machines that ran them (2 CPU cores "
                       "unless a record says otherwise); a stage made before the engine is timed from its records "
                       "(the training's seconds and each evaluation's wall time)."]
+        if ledger.sittings:
+            lines += ["", "## Sittings", "", *sittings_markdown(ledger.sittings)]
         atomic_write(sitting.board / "STUDY.md", lambda tmp: tmp.write_text("\n".join(lines) + "\n"))
 
     return Stage("report/study", "report", "STUDY.md (stages, times, how to resume)", ("STUDY.md",), run,

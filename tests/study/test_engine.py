@@ -103,6 +103,26 @@ def test_ctrl_c_exits_130_keeps_finished_stages_and_the_next_run_finishes(tmp_pa
     assert calls == ["a", "b", "b", "c"]                                    # a is not rerun
 
 
+def test_the_ledger_keeps_each_sitting_that_ran_stages_and_which_sitting_ran_each(tmp_path, monkeypatch, capsys):
+    from rsobench.bench.records import hardware
+
+    calls: list[str] = []
+    monkeypatch.setitem(STUDIES, "toy", _toy(calls, {"b"}))
+    args = ["study", "run", "toy", "--board", str(tmp_path), "--cache", str(tmp_path / "cache")]
+    assert main(args) == 130 and main(args) == 0 and main(args) == 0       # the third finds nothing to do
+    ledger = json.loads((tmp_path / "study.json").read_text())
+    assert [s["stages"] for s in ledger["sittings"]] == [1, 2]
+    assert {k: e["sitting"] for k, e in ledger["stages"].items()} == {"a": 1, "b": 2, "c": 2}
+    first, second = ledger["sittings"]
+    assert first["started_utc"] <= first["ended_utc"] <= second["started_utc"] <= second["ended_utc"]
+    assert second["stage_seconds"] == pytest.approx(ledger["stages"]["b"]["seconds"] + ledger["stages"]["c"]["seconds"],
+                                                    abs=0.002)
+    assert first["cpu"] == hardware()["cpu"] and first["cores"] == hardware()["cores"]
+    table = engine.sittings_markdown(ledger["sittings"])
+    assert len([line for line in table if line.startswith("| 1 ") or line.startswith("| 2 ")]) == 2
+    assert table[-1].startswith("2 sittings")
+
+
 def test_a_sitting_that_stops_names_the_checkpoints_pending_stages_restore_with(tmp_path, monkeypatch, capsys):
     def u(sitting):
         (sitting.board / "checkpoints/u").mkdir(parents=True)

@@ -4,6 +4,7 @@ leakage figure against a direct count."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
 import numpy as np
@@ -105,6 +106,13 @@ def test_the_budgets_and_times_in_the_report_come_from_the_ledger(run):
     assert "| rsobench | resnet18-svd (learning curve) |" in budgets and "| paper | unet |" in budgets
     times = report.split("## Stage times (measured)")[1].split("##")[0]
     assert f"| all |  | {len(result.ran) - 1} |" in times          # every stage but the report itself
+    record = json.loads((folders["out"] / "records/iss-tiny-grouped-1.0.0/nominal/test/pose/none/"
+                         "resnet18-svd-cpu.json").read_text())
+    ran = f"{record['checkpoint']['precision_ran']} on cpu"        # what the checkpoint says it trained in
+    assert f"| rsobench | resnet18-svd | " in budgets and all(f"| {ran} |" in line for line in budgets.splitlines()
+                                                               if line.startswith("| rsobench | resnet18-svd |"))
+    sittings = report.split("## Sittings")[1]
+    assert "| 1 | " in sittings and f"| {len(result.ran) - 1} | " in sittings and "1 sitting," in sittings
 
 
 def test_the_leakage_figure_equals_a_direct_count(run):

@@ -564,6 +564,21 @@ def training_budgets(ledger: dict) -> list[str]:
     return _table(["Protocol", "Model", "Samples a training", "Epochs", "Ran in", "Trainings"], body)
 
 
+def learning_curve_section(out: Path, dataset_id: str | None) -> list[str]:
+    """REPORT.md's learning curve: where learning passes the lookup, then the curve's
+    tables (:mod:`rsobench.study.curve`, written beside the report); empty without one."""
+    from .curve import lookup_crossing
+
+    found = sorted(out.glob(f"{dataset_id}-*-test-pose-learning-curve.csv")) if dataset_id else []
+    if not found:
+        return []
+    frame = pd.read_csv(found[0])
+    grouped = frame[frame.split_of == dataset_id] if "split_of" in frame else frame
+    tables = found[0].with_name(found[0].name[:-len(".csv")] + ".md").read_text()
+    return ["## The learning curve (rsobench protocol)", "", lookup_crossing(grouped), "",
+            tables.replace("### ", "#### "), ""]
+
+
 def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger: dict | None = None,
                    not_run: list[str] | None = None, folders: dict | None = None,
                    sittings: list[dict] | None = None) -> Path:
@@ -596,6 +611,7 @@ def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger:
                 figures.append(f"- {p}, {what}: ![{p} {what}]({name.name})")
     if figures:
         lines += ["## Figures", "", *figures, ""]
+    lines += learning_curve_section(out, datasets.get("rsobench"))
     if ledger:
         lines += ["## Stage times (measured)", "", *stage_times(ledger), "", "## Training budgets", "",
                   "Learned pose models train for a budget of samples (the CPU recipe's 40,000 on the paper's grid, "

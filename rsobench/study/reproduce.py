@@ -194,7 +194,7 @@ class PaperPlan:
             records = sitting.board / RECORDS
             build_leaderboard(records, sitting.board, datasets.values())
             if "rsobench" in datasets:
-                write_learning_curve(records, sitting.board, datasets["rsobench"])
+                write_learning_curve(records, sitting.board, datasets["rsobench"], leaky_id=datasets.get("paper"))
             ledger = Ledger(sitting.board, sitting.study.name)
             entries = {}
             for key, entry in ledger.entries.items():

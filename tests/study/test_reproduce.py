@@ -61,7 +61,8 @@ def test_the_plan_comes_first_and_every_stage_runs(run):
 def test_the_report_has_every_claim_and_the_paper_protocol_is_the_papers(run):
     result, folders, _ = run
     report = (folders["out"] / "REPORT.md").read_text()
-    rows = [line for line in report.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
+    claims = report.split("## Claims")[1].split("\n## ")[0]
+    rows = [line for line in claims.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
     assert [int(line.split("|")[1]) for line in rows] == list(range(1, 11))
     assert "Table 1" in report and "Table 3" in report and "## Stage times (measured)" in report
     board = folders["out"]
@@ -113,6 +114,34 @@ def test_the_budgets_and_times_in_the_report_come_from_the_ledger(run):
                                                                if line.startswith("| rsobench | resnet18-svd |"))
     sittings = report.split("## Sittings")[1]
     assert "| 1 | " in sittings and f"| {len(result.ran) - 1} | " in sittings and "1 sitting," in sittings
+
+
+def test_the_learning_curve_says_what_the_random_split_adds_against_a_direct_difference(run):
+    import pandas as pd
+
+    _, folders, _ = run
+    board = folders["out"]
+    stem = board / "iss-tiny-grouped-1.0.0-nominal-test-pose-learning-curve"
+    curve = pd.read_csv(stem.with_name(stem.name + ".csv"))
+    leaky = curve[curve.split_of == "iss-tiny-random-1.0.0"].set_index("method")
+    assert set(leaky.index) == {"resnet18-svd", "nearest-train"}
+
+    def errors(dataset: str, recovery: str, label: str) -> np.ndarray:
+        folder = board / "records" / dataset / "nominal/test/pose" / recovery
+        record = json.loads((folder / f"{label}.json").read_text())
+        return pd.read_parquet(folder / record["results_file"]).angular_error.to_numpy()
+
+    for method, label in (("resnet18-svd", "resnet18-svd-cpu"), ("nearest-train", "nearest-train")):
+        direct = (errors("iss-tiny-random-1.0.0", "none-oracle-noise", label).mean()
+                  - errors("iss-tiny-grouped-1.0.0", "none", label).mean())
+        assert leaky.loc[method, "gain_difference"] == pytest.approx(direct)
+        assert leaky.loc[method, "gain_low"] <= direct <= leaky.loc[method, "gain_high"]
+    assert "What the random split adds" in stem.with_name(stem.name + ".md").read_text()
+    report = (board / "REPORT.md").read_text().split("## The learning curve (rsobench protocol)")[1]
+    grouped = curve[curve.split_of == "iss-tiny-grouped-1.0.0"]
+    small = grouped[(grouped.method == "resnet18-svd") & (grouped.recovery == "none") & (grouped.train_images == 6)]
+    assert f"6: {small.vs_nearest_difference.iloc[0]:+.3f}" in report.split("\n\n")[1]   # the crossing sentence
+    assert "What the random split adds" in report
 
 
 def test_the_leakage_figure_equals_a_direct_count(run):

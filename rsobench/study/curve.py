@@ -231,18 +231,18 @@ def write_learning_curve(results: str | Path, out: str | Path, dataset_id: str, 
     frame, tables = curve_frame(records, samples)
     if frame.groupby(["method", "recovery"]).train_images.nunique().max() < 2:
         return None
-    leaky = None
-    if leaky_id is not None:
-        leaky = leaky_frame(frame, tables, *_curve_records(results, leaky_id, split))
+    leaky = leaky_frame(frame, tables, *_curve_records(results, leaky_id, split)) if leaky_id else None
+    if leaky is not None and not len(leaky):
+        leaky = None
     stem = out / f"{dataset_id}-{condition}-{split}-pose-learning-curve"
     title = f"Pose learning curve: {dataset_id}, condition {condition}, {split} split"
     out.mkdir(parents=True, exist_ok=True)
     markdown = curve_markdown(frame, title)
-    if leaky is not None and len(leaky):
+    if leaky is not None:
         markdown += "\n" + leaky_markdown(leaky, leaky_id)
     path = stem.with_name(stem.name + ".md")
     atomic_write(path, lambda tmp: tmp.write_text(markdown))
-    both = frame.assign(split_of=dataset_id) if leaky is None or not len(leaky) else \
+    both = frame.assign(split_of=dataset_id) if leaky is None else \
         pd.concat([frame.assign(split_of=dataset_id), leaky.assign(split_of=leaky_id)], ignore_index=True)
     atomic_write(stem.with_name(stem.name + ".csv"), lambda tmp: both.to_csv(tmp, index=False))
     curve_figure(frame, stem.with_name(stem.name + ".png"), title, leaky)

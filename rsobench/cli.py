@@ -24,7 +24,8 @@ def _generate(args) -> int:
     spec = load_spec(find_spec(args.spec))
     result = generate(spec, out=args.out, workers=args.workers, scheduler=args.scheduler,
                       chunk_size=args.chunk_size, progress=not args.no_progress)
-    print(f"dataset: {result.folder}  ({result.samples} samples: {result.rendered} rendered, "
+    shared = f"{result.shared} given the render of a duplicate rotation, " if result.shared else ""
+    print(f"dataset: {result.folder}  ({result.samples} samples: {result.rendered} rendered, {shared}"
           f"{result.reused} reused, {result.seconds:.1f} s)")
     print(dataset_card(result.folder))
     return 0

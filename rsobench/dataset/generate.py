@@ -6,8 +6,8 @@ the conditions, counts, duplicate-rotation statistics and the sha256 of every fi
 
 Stages run in order: geometry, renders reused from a finished dataset under the same
 ``out`` whose renders have the same ``render_sha256``, PSFs (built once per star-field
-setting and cached under ``<out>/.cache``), the other renders (on the workers; each chunk
-written and degraded as it arrives, in this process at low priority:
+setting and cached under ``<out>/.cache``), the other renders (on the workers, each distinct
+rotation once where ``render.duplicates = "once"``; each chunk written and degraded as it arrives, in this process at low priority:
 :class:`~rsobench.dataset.work.FrameStore`), then degradation on the workers of the frames
 not yet degraded (reused or older renders). Re-running resumes: files that
 exist are not made again. A spec with another hash never writes into an
@@ -78,10 +78,11 @@ class GenerateResult:
 
     folder: Path
     samples: int
-    rendered: int
-    reused: int
+    rendered: int              # renders made now
+    reused: int                # samples whose clean image was there before (a resumed run, shared renders)
     seconds: float
     counts: dict
+    shared: int = 0            # samples given the render of another with their rotation (render.duplicates)
 
 
 def dataset_folder(spec: DatasetSpec, out: str | Path) -> Path:
@@ -252,10 +253,13 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     reuse_renders(spec, folder, Path(out))
     threads = 0 if scheduler else max(1, cpu_count() // workers)
     config = scene_config(spec, obs, threads)
-    todo = [(int(i), tuple(map(float, e))) for i, e, path in
-            zip(samples.sample_id, samples[["euler_x", "euler_y", "euler_z"]].to_numpy(), samples.clean_path)
-            if not (folder / path).exists()]
-    done_before = len(samples) - len(todo)
+    groups = render_groups(samples, spec.render.duplicates)
+    done_before = sum((folder / p).exists() for p in samples.clean_path)
+    share_renders(folder, groups)
+    euler = samples.set_index("sample_id")[["euler_x", "euler_y", "euler_z"]]
+    todo = [(first, tuple(map(float, euler.loc[first]))) for first in groups
+            if not (folder / clean_relpath(first)).exists()]
+    shared = len(samples) - done_before - len(todo)
     psf_info = {c.name: ensure_psf(spec, c, folder, Path(out), progress) for c in spec.conditions}
     for c in spec.conditions:
         check_psf_fwhm(spec, c, psf_info[c.name])
@@ -264,10 +268,10 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
             for c in spec.conditions}
     with dask_client(workers, scheduler) as client:
         if todo:
-            with FrameStore(folder, tuple(jobs.values())) as store:
+            with FrameStore(folder, tuple(jobs.values()), groups) as store:
                 models = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
-                                    description=f"render {spec.dataset_id}", unit="frame", total=len(samples),
-                                    initial=done_before, progress=progress,
+                                    description=f"render {spec.dataset_id}", unit="frame", total=len(groups),
+                                    initial=len(groups) - len(todo), progress=progress,
                                     on_result=lambda result: store.submit(result["frames"]) or result["model"])
             model = models[0]
         else:
@@ -292,7 +296,35 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     docs = {CROISSANT_FILE: write_croissant(folder, manifest), DATASHEET_FILE: write_datasheet(folder, manifest)}
     manifest["files"] = dict(sorted({**manifest["files"], **docs}.items()))    # hashed like every other file
     write_json(manifest_path, manifest)
-    return GenerateResult(folder, len(samples), len(todo), done_before, time.perf_counter() - start, counts)
+    return GenerateResult(folder, len(samples), len(todo), done_before, time.perf_counter() - start, counts,
+                          shared)
+
+
+def render_groups(samples: pd.DataFrame, duplicates: str) -> dict[int, list[int]]:
+    """Which samples each render gives its clean image: ``{first sample id: sample ids}``.
+
+    With ``duplicates = "each"`` every sample is rendered for itself; with ``"once"`` the
+    first sample of each rotation group (:func:`rsobench.sim.orientations.rotation_groups`)
+    is rendered and the group's other samples get its file. Renders of two Euler triples
+    of one rotation differ only by Monte Carlo noise (Blender builds each matrix in float32).
+    """
+    if duplicates == "each":
+        return {int(i): [int(i)] for i in samples.sample_id}
+    return {int(ids.iloc[0]): ids.astype(int).tolist()
+            for _, ids in samples.sort_values("sample_id").groupby("rotation_group", sort=False).sample_id}
+
+
+def share_renders(folder: Path, groups: dict[int, list[int]]) -> None:
+    """Give every sample of a group whose render exists that render (hard links where the
+    file system allows, each written atomically): what a killed run or reused renders left."""
+    for members in groups.values():
+        if len(members) == 1:
+            continue
+        paths = [folder / clean_relpath(m) for m in members]
+        source = next((p for p in paths if p.exists()), None)
+        for path in paths if source is not None else ():
+            if not path.exists():
+                copy_file(source, path, link=True)
 
 
 def add_noise_sigma(table: pd.DataFrame, spec: DatasetSpec, folder: Path) -> None:

@@ -146,6 +146,9 @@ class OrbitSpec:
                self.max_sun_elevation_deg, "degrees from -90 to 90")
 
 
+DUPLICATE_POLICIES = ("each", "once")    # render.duplicates
+
+
 @dataclass(frozen=True)
 class RenderSpec:
     """Cycles settings and the photometric scale.
@@ -153,12 +156,17 @@ class RenderSpec:
     ``resolution`` is the read-out region in binned pixels (default: the whole binned
     sensor), centred on the optical axis. ``exposure`` is the value on the photometric
     scale (1.0 = sensor full scale) that a white Lambertian plate facing the sun gets.
+    ``duplicates`` says how samples that share a rotation (an Euler grid's gimbal
+    duplicates) get their clean image: ``"each"`` renders every sample (copies then differ
+    by Monte Carlo noise alone), ``"once"`` renders each distinct rotation once and gives
+    its other samples the same file; each sample is still degraded with its own noise.
     """
 
     samples: int = 64
     seed: int = 0
     exposure: float = 0.5
     resolution: tuple[int, int] | None = None
+    duplicates: str = "each"
 
     def validate(self, telescope: TelescopeSpec) -> None:
         require(1 <= self.samples <= 65536, "render.samples", self.samples,
@@ -166,6 +174,9 @@ class RenderSpec:
         require(0 <= self.seed < 2**31, "render.seed", self.seed, "an integer from 0 to 2**31-1")
         require(0 < self.exposure <= 100, "render.exposure", self.exposure,
                "a number above 0 and at most 100 (1.0 = sensor full scale)")
+        require(self.duplicates in DUPLICATE_POLICIES, "render.duplicates", self.duplicates,
+               f"one of {', '.join(map(repr, DUPLICATE_POLICIES))} (render every sample, or each distinct "
+               "rotation once)")
         if self.resolution is not None:
             w, h = self.resolution
             bw, bh = telescope.binned_px
@@ -282,6 +293,9 @@ class DatasetSpec:
             value = getattr(self, f.name)
             data[f.name] = _plain(dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value)
         data["render"]["resolution"] = list(self.resolution)
+        for key, default in _ADDED_RENDER_FIELDS.items():     # added after schema 1: hashes stay
+            if data["render"][key] == default:
+                del data["render"][key]
         data["conditions"] = {c.name: self.resolved_condition(c) for c in self.conditions}
         if self.model_path is not None:
             data["object"]["model_sha256"] = sha256_file(self.model_path)
@@ -367,6 +381,7 @@ _CONDITION_KEYS = ("psf_file", "epsf_oversampling", "epsf_max_iters", "kernel_px
 # Fields added after spec schema 1, with their defaults (left out of the hash at the default).
 _ADDED_CONDITION_FIELDS = {"psf_fwhm_arcsec": None, "source": ""}
 _ADDED_SENSOR_FIELDS = {"signal_scale": 1.0}
+_ADDED_RENDER_FIELDS = {"duplicates": "each"}
 
 
 def load_spec(path: str | Path) -> DatasetSpec:

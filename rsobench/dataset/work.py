@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..files import copy_file
 from ..seeds import condition_rng
 from ..sim.blur import BlurOperator
 from ..sim.degrade import SensorModel, degrade_batch, effective_kernel
@@ -120,11 +121,14 @@ class FrameStore:
     Use as a context manager: :meth:`submit` takes ``(sample_id, image)`` pairs; leaving
     the block waits for every submitted frame to be written (re-raising a failure), also
     when the block ends by an exception (Ctrl-C), so that what was rendered is kept.
+    ``groups`` (``{sample id: sample ids}``, :func:`rsobench.dataset.generate.render_groups`)
+    names the samples that a render's file is also given to (hard links) and degraded for.
     """
 
-    def __init__(self, folder: str | Path, jobs: tuple[DegradeJob, ...]):
+    def __init__(self, folder: str | Path, jobs: tuple[DegradeJob, ...], groups: dict[int, list[int]] | None = None):
         self.folder = Path(folder)
         self.jobs = jobs
+        self.groups = groups or {}
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rsobench-store",
                                         initializer=_lowest_priority)
         self._futures: list[Future] = []
@@ -133,9 +137,15 @@ class FrameStore:
         if frames:
             self._futures.append(self._pool.submit(self._store, frames))
 
-    def _store(self, frames: list[tuple[int, np.ndarray]]) -> None:
-        for sample_id, image in frames:
-            write_exr(self.folder / clean_relpath(sample_id), image)
+    def _store(self, rendered: list[tuple[int, np.ndarray]]) -> None:
+        frames = []
+        for sample_id, image in rendered:
+            source = self.folder / clean_relpath(sample_id)
+            write_exr(source, image)
+            for other in self.groups.get(sample_id, [sample_id]):
+                if other != sample_id:
+                    copy_file(source, self.folder / clean_relpath(other), link=True)
+                frames.append((other, image))
         for job in self.jobs:
             todo = [(s, image) for s, image in frames
                     if not (self.folder / degraded_relpath(job.condition, s)).exists()]

@@ -30,6 +30,16 @@ def frames(spec) -> int:
     return math.prod(o.steps) if o.kind == "euler-grid" else o.count
 
 
+def renders(spec) -> int:
+    """Renders a spec's dataset takes: its frames, or with ``render.duplicates = "once"``
+    its distinct rotations."""
+    if spec.render.duplicates == "each":
+        return frames(spec)
+    from ..sim.orientations import orientation_set, rotation_groups
+
+    return int(rotation_groups(orientation_set(spec.orientations, spec.seed)[1]).max()) + 1
+
+
 def split_size(spec, split: str) -> int:
     """Images of a split, from the spec's fractions (before the dataset exists)."""
     return max(1, round(frames(spec) * getattr(spec.splits, split)))
@@ -106,7 +116,8 @@ def dataset_stage(spec, needed_by: tuple[str, ...], renders_shared: bool = False
 
     return Stage(f"dataset/{spec.dataset_id}", "dataset",
                  f"dataset {spec.dataset_id}" + (" (the renders reused)" if renders_shared else ""), (card,), run,
-                 frames(spec), "frames", "degrade" if renders_shared else "render", needed_by=needed_by)
+                 frames(spec) if renders_shared else renders(spec), "frames", "degrade" if renders_shared else "render",
+                 needed_by=needed_by)
 
 
 def restore_stage(spec, method: str, params: dict | None = None, condition: str | None = None,

@@ -121,6 +121,43 @@ def test_renders_are_real_and_groups_look_alike(tiny_dataset):
     assert np.abs(images[0] - images[1]).mean() > 0.1 * np.abs(images[0]).mean()
 
 
+def test_duplicates_once_renders_each_rotation_once_and_resumes(tiny_dataset, tmp_path):
+    """``render.duplicates = "once"``: one render per rotation group, the group's other
+    samples get the same file, each sample keeps its own degradation; a killed run's gaps
+    (a render, a copy) are filled without rendering more than what is missing."""
+    data = spec_dict()
+    data.update(name="iss-tiny-once")
+    data["render"]["duplicates"] = "once"
+    data["conditions"] = {"nominal": data["conditions"]["nominal"]}
+    spec = spec_from_dict(data)
+    result = generate(spec, out=tmp_path, workers=1, progress=False)
+    index = load_index(result.folder, "nominal")
+    assert (result.samples, result.rendered, result.shared, result.reused) == (32, 16, 16, 0)
+    assert index.rotation_group.nunique() == 16
+    each = load_index(tiny_dataset, "nominal").set_index("sample_id")
+    for _, rows in index.groupby("rotation_group"):
+        first, second = rows.sort_values("sample_id").itertuples()
+        clean = (result.folder / first.clean_path).read_bytes()
+        assert (result.folder / second.clean_path).read_bytes() == clean
+        # the render is the one "each" makes of the group's first sample, byte for byte
+        assert clean == (tiny_dataset / each.clean_path[first.sample_id]).read_bytes()
+        assert first.clean_sha256 == second.clean_sha256
+        assert not np.array_equal(read_exr(result.folder / first.degraded_path),
+                                  read_exr(result.folder / second.degraded_path))
+    assert load_manifest(result.folder)["spec"]["render"]["duplicates"] == "once"
+    files = load_manifest(result.folder)["files"]
+
+    groups = index.sort_values("sample_id").groupby("rotation_group").clean_path.apply(list)
+    (result.folder / groups.iloc[0][0]).unlink()            # a group's render and its copy
+    (result.folder / groups.iloc[0][1]).unlink()
+    (result.folder / groups.iloc[1][1]).unlink()            # another group's copy alone
+    (result.folder / "manifest.json").unlink()
+    again = generate(spec, out=tmp_path, workers=1, progress=False)
+    assert (again.rendered, again.shared, again.reused) == (1, 2, 29)
+    assert load_manifest(result.folder)["files"] == files
+    assert verify(result.folder) == []
+
+
 def test_same_spec_twice_gives_identical_dataset(tiny_dataset, tiny_spec, tmp_path):
     again = generate(tiny_spec, out=tmp_path, workers=1, progress=False).folder
     assert (again / "index.parquet").read_bytes() == (tiny_dataset / "index.parquet").read_bytes()

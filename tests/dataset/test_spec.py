@@ -43,6 +43,20 @@ def test_hash_is_canonical_and_sensitive(tmp_path):
     assert spec_from_dict(split).render_sha256() == a.render_sha256()
 
 
+def test_duplicates_policy_enters_the_hashes_only_when_not_the_default():
+    """``render.duplicates`` came after spec schema 1: "each" (the default) leaves every
+    earlier dataset's hashes as they were; "once" changes what is rendered."""
+    data = spec_dict()
+    each = spec_from_dict(data)
+    assert "duplicates" not in each.resolved()["render"]
+    data["render"]["duplicates"] = "each"
+    assert spec_from_dict(data).sha256() == each.sha256()
+    data["render"]["duplicates"] = "once"
+    once = spec_from_dict(data)
+    assert once.resolved()["render"]["duplicates"] == "once"
+    assert once.sha256() != each.sha256() and once.render_sha256() != each.render_sha256()
+
+
 def _error(mutate) -> SpecError:
     data = spec_dict()
     mutate(data)
@@ -72,6 +86,7 @@ def test_unknown_key_rejected():
     (lambda d: d["splits"].update(method="stratified"), "splits.method"),
     (lambda d: d["telescope"].update(sensor_px=[1920]), "telescope.sensor_px"),
     (lambda d: d["render"].update(resolution=[4000, 135]), "render.resolution"),
+    (lambda d: d["render"].update(duplicates="twice"), "render.duplicates"),
     (lambda d: d["orbit"].update(time="yesterday"), "orbit.time"),
     (lambda d: d.pop("seed"), "seed"),
 ])

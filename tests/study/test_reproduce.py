@@ -156,6 +156,21 @@ def test_the_leakage_figure_equals_a_direct_count(run):
         assert (np.mean(seen) > 0) == expect_leak
 
 
+def test_the_quick_path_board_is_1_0_0_which_1_1_0_changes_only_by_rendering_duplicates_once():
+    """The committed 12^3 board was made on iss-paper 1.0.0 (every sample rendered); 1.1.0
+    renders each distinct rotation once and is otherwise the same spec."""
+    import dataclasses
+    from pathlib import Path
+
+    board = Path(__file__).resolve().parents[2] / "leaderboard" / "paper-grid12" / "records"
+    for protocol in ("paper", "rsobench"):
+        spec = protocol_spec(protocol, 12)
+        assert (spec.version, spec.render.duplicates) == ("1.1.0", "once")
+        before = dataclasses.replace(spec, version="1.0.0", render=dataclasses.replace(spec.render, duplicates="each"))
+        record = next((board / before.dataset_id).rglob("*.json"))
+        assert json.loads(record.read_text())["dataset"]["spec_sha256"] == before.sha256() != spec.sha256()
+
+
 def test_bad_options_are_refused_before_any_work(tmp_path):
     with pytest.raises(SpecError, match="--protocol = 'both': one of paper, rsobench"):
         reproduce(("both",), cache=tmp_path, out=tmp_path, echo=lambda line: None)

@@ -248,7 +248,8 @@ def _reproduce(args) -> int:
 
     protocols = PROTOCOL_NAMES if args.protocol == "both" else (args.protocol,)
     reproduce(protocols, seeds=args.seeds, device=args.device, cache=args.cache, out=args.out, grid=args.grid,
-              plan_only=args.plan, progress=not args.no_progress, until=parse_until(args.until))
+              plan_only=args.plan, progress=not args.no_progress, until=parse_until(args.until),
+              tables_only=args.tables)
     return 0
 
 
@@ -545,6 +546,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--until", default=None, metavar="DURATION",
                     help="stop at a stage boundary before this much time has passed (2h30m, 90m, 45s)")
     rp.add_argument("--plan", action="store_true", help="print the plan (stages, done, estimates) and stop")
+    rp.add_argument("--tables", action="store_true", help="rebuild the tables and REPORT.md from the board's "
+                                                           "records alone, running nothing else")
     rp.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     rp.set_defaults(run=_reproduce)
 

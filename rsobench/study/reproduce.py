@@ -45,7 +45,8 @@ from pathlib import Path
 from typing import Callable
 
 from ..errors import SpecError
-from .engine import Ledger, Sitting, Stage, Study, StudyResult, cache_folder, plan, plan_text, run_study
+from .engine import (Ledger, Sitting, Stage, Study, StudyResult, cache_folder, plan, plan_text, rebuild_tables,
+                     run_study)
 from ..methods.store import CLEAN
 from .headroom import headroom, measurably_helps
 from .protocols import CLASSICAL, PAPER_POSE_METHOD, POSE_INPUTS, POSE_METHOD, PROTOCOL_NAMES, PROTOCOLS, UNETS
@@ -242,7 +243,7 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
               cache: str | Path | None = None, out: str | Path | None = None, grid: int = PAPER_GRID,
               specs: dict | None = None, plan_only: bool = False, progress: bool = True,
               curve_sizes: tuple[int, ...] = CURVE_SIZES, pose_samples: int | None = None,
-              unet_samples: int | None = None, until: float | None = None,
+              unet_samples: int | None = None, until: float | None = None, tables_only: bool = False,
               echo: Callable[[str], None] = print) -> StudyResult:
     """Run (or resume) the paper's study under ``protocols``, then write the report.
 
@@ -272,6 +273,9 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
     until : float, optional
         Seconds: stop at a stage boundary before this deadline (see
         :func:`rsobench.study.engine.run_study`).
+    tables_only : bool
+        Rebuild the tables, the learning curve and ``REPORT.md`` from the board's records
+        alone, running nothing else (a study in progress: the rows not yet run are left out).
     echo : callable
         Where the plan and the progress lines go.
     """
@@ -295,6 +299,8 @@ def reproduce(protocols: tuple[str, ...] = PROTOCOL_NAMES, seeds: int = 3, devic
         echo(plan_text(study, sitting, statuses) + "".join(f"\n  not run here: {line}" for line in settings.not_run))
         return StudyResult(done_before=[s.stage.key for s in statuses if s.done],
                            left=[s.stage.key for s in statuses if not s.done])
+    if tables_only:
+        return rebuild_tables(study, sitting)
     result = run_study(study, sitting, until)
     for line in settings.not_run:
         echo(f"  not run here: {line}")

@@ -90,6 +90,11 @@ def test_a_resumed_run_recomputes_nothing_and_a_lost_output_only_its_stage(run, 
     todo = [line for line in lines[0].splitlines() if " pending (" in line]
     assert len(todo) == 2 and "nearest-train on none of iss-tiny-grouped-1.0.0/nominal " in todo[0]
     assert "REPORT.md" in todo[1] and "its inputs changed" in todo[1]
+    (board / "REPORT.md").unlink()
+    tables = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda line: None, tables_only=True,
+                       cache=tmp_path / "cache", out=board, **TINY)
+    assert tables.ran == ["report/paper"] and (board / "REPORT.md").is_file()
+    assert not (board / "records/iss-tiny-grouped-1.0.0/nominal/test/pose/none/nearest-train.json").exists()
 
 
 def test_another_grid_in_the_same_cache_reuses_none_of_its_stages(run, tmp_path):

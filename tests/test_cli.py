@@ -98,7 +98,7 @@ def test_reproduce_prints_its_plan_and_refuses_a_bad_grid(tmp_path, capsys):
     assert main(["reproduce", "--plan", "--grid", "12", "--seeds", "1", "--device", "cpu", "--cache",
                  str(tmp_path / "cache"), "--out", str(tmp_path / "board")]) == 0
     plan = capsys.readouterr().out
-    assert "dataset iss-paper-random-grid12-1.0.0" in plan and "(the renders reused)" in plan
+    assert "dataset iss-paper-random-grid12-1.1.0" in plan and "(the renders reused)" in plan
     assert "pending: " in plan and not (tmp_path / "cache").exists() and not (tmp_path / "board").exists()
     assert main(["reproduce", "--plan", "--grid", "1", "--cache", str(tmp_path)]) == 2
     assert capsys.readouterr().err.strip() == ("rsobench: error: --grid = 1: an integer from 2 to 360 (the paper's "

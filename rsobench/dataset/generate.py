@@ -7,9 +7,9 @@ the conditions, counts, duplicate-rotation statistics and the sha256 of every fi
 Stages run in order: geometry, renders reused from a finished dataset under the same
 ``out`` whose renders have the same ``render_sha256``, PSFs (built once per star-field
 setting and cached under ``<out>/.cache``), the other renders (on the workers, each distinct
-rotation once where ``render.duplicates = "once"``; each chunk written and degraded as it arrives, in this process at low priority:
-:class:`~rsobench.dataset.work.FrameStore`), then degradation on the workers of the frames
-not yet degraded (reused or older renders). Re-running resumes: files that
+rotation once where ``render.duplicates = "once"``; each chunk written and degraded as it
+arrives, in this process at low priority: :class:`~rsobench.dataset.work.FrameStore`), then
+degradation on the workers of the frames not yet degraded (reused or older renders). Re-running resumes: files that
 exist are not made again. A spec with another hash never writes into an
 existing folder.
 """

@@ -200,7 +200,10 @@ def datasheet(manifest: dict) -> str:
         "m/px at the object's range.",
         f"- **Rendering**: Blender Cycles (bpy {m.get('versions', {}).get('bpy', '?')}), {render['samples']} "
         f"samples per pixel, fixed seed {render['seed']}, exposure {render['exposure']:g} (a white Lambertian "
-        f"plate facing the sun reads it){denoise}; renders are bit-identical across runs.",
+        f"plate facing the sun reads it){denoise}; renders are bit-identical across runs."
+        + (" Each distinct rotation is rendered once (`render.duplicates = \"once\"`): samples that share a "
+           "rotation share one clean file, and each is degraded with its own noise."
+           if render.get("duplicates") == "once" else ""),
         "- **Degradation**: per condition, the render is blurred by an effective PSF (ePSF) built with "
         "Anderson's method (photutils) from simulated star frames through von Karman phase screens (or read from "
         "a PSF file), plus a wide Moffat halo; then bloom, sky background, shot and read noise scaled by a "

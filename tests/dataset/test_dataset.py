@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import rsobench
+from rsobench.dataset.datasheet import DATASHEET_FILE
 from rsobench.dataset.generate import generate
 from rsobench.dataset.layout import ROTATION_COLUMNS, load_index, load_manifest
 from rsobench.errors import DatasetError, GeometryError
@@ -145,6 +146,7 @@ def test_duplicates_once_renders_each_rotation_once_and_resumes(tiny_dataset, tm
         assert not np.array_equal(read_exr(result.folder / first.degraded_path),
                                   read_exr(result.folder / second.degraded_path))
     assert load_manifest(result.folder)["spec"]["render"]["duplicates"] == "once"
+    assert "Each distinct rotation is rendered once" in (result.folder / DATASHEET_FILE).read_text()
     files = load_manifest(result.folder)["files"]
 
     groups = index.sort_values("sample_id").groupby("rotation_group").clean_path.apply(list)

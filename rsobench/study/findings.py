@@ -581,15 +581,21 @@ def learning_curve_section(out: Path, dataset_id: str | None) -> list[str]:
 
 def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger: dict | None = None,
                    not_run: list[str] | None = None, folders: dict | None = None,
-                   sittings: list[dict] | None = None) -> Path:
+                   sittings: list[dict] | None = None, progress: tuple[int, int] | None = None) -> Path:
     """Write ``<out>/REPORT.md`` from the records of ``datasets`` (protocol -> dataset id),
-    with the stage times and budgets of ``ledger`` and the ``sittings`` that ran them."""
+    with the stage times and budgets of ``ledger`` and the ``sittings`` that ran them;
+    ``progress`` (records in the board, records planned) marks a study in progress."""
     results, out = Path(results), Path(out)
     protocols = {p: load_protocol(results, p, d, (folders or {}).get(p)) for p, d in datasets.items()}
     claims = findings(protocols)
     lines = ["# Reproducing the paper: findings", "",
              "Written by `rsobench reproduce` from the records in this folder's `records/`. Protocols:", ""]
     lines += [f"- **{p}** ({datasets[p]}): {PROTOCOLS[p].description}." for p in protocols]
+    if progress is not None and progress[0] < progress[1]:
+        present, planned = progress
+        lines += ["", f"**In progress:** {present:,} of the {planned:,} records planned so far are in the board. "
+                  f"The rows of the other {planned - present:,} are left out, so a claim or a cell that needs them "
+                  "reads *not run* or - for now; `rsobench reproduce --plan` lists what is left."]
     lines += ["", "## Claims", "", *findings_markdown(claims, protocols), "",
               f"Pose rows are `{RECIPE}` (the CPU recipe), seeds pooled; intervals are 95% bootstrap intervals of "
               "paired differences on the same test images (unpaired between protocols, whose test images differ). "

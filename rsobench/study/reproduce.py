@@ -207,7 +207,10 @@ class PaperPlan:
             for p, spec in specs.items():
                 cached, card = dataset_folder(spec, sitting.data), sitting.board / "datasets" / f"{spec.dataset_id}.json"
                 folders[p] = cached if (cached / "manifest.json").is_file() else card if card.is_file() else None
-            write_findings(records, sitting.board, datasets, entries, self.not_run, folders, ledger.sittings)
+            planned = [record for record in inputs if record.endswith(".json")]      # not their results files
+            present = sum((sitting.board / record).is_file() for record in planned)
+            write_findings(records, sitting.board, datasets, entries, self.not_run, folders, ledger.sittings,
+                           progress=(present, len(planned)))
 
         return Stage("report/paper", "report", "the tables, the learning curve and REPORT.md", ("REPORT.md",), run,
                      inputs=inputs)

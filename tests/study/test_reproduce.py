@@ -65,6 +65,7 @@ def test_the_report_has_every_claim_and_the_paper_protocol_is_the_papers(run):
     rows = [line for line in claims.splitlines() if line.startswith("| ") and line.split("|")[1].strip().isdigit()]
     assert [int(line.split("|")[1]) for line in rows] == list(range(1, 11))
     assert "Table 1" in report and "Table 3" in report and "## Stage times (measured)" in report
+    assert "In progress" not in report                  # every planned record is in the board
     board = folders["out"]
     assert (board / "iss-tiny-random-1.0.0-nominal-test-recovery.md").is_file()
     assert (board / "iss-tiny-grouped-1.0.0-nominal-test-pose.md").is_file()
@@ -94,6 +95,8 @@ def test_a_resumed_run_recomputes_nothing_and_a_lost_output_only_its_stage(run, 
     tables = reproduce(("paper", "rsobench"), specs=tiny_specs(), echo=lambda line: None, tables_only=True,
                        cache=tmp_path / "cache", out=board, **TINY)
     assert tables.ran == ["report/paper"] and (board / "REPORT.md").is_file()
+    planned = sum(1 for _ in (folders["out"] / "records").rglob("*.json"))
+    assert f"**In progress:** {planned - 1:,} of the {planned:,} records planned" in (board / "REPORT.md").read_text()
     assert not (board / "records/iss-tiny-grouped-1.0.0/nominal/test/pose/none/nearest-train.json").exists()
 
 

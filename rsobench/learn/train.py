@@ -39,7 +39,7 @@ from __future__ import annotations
 import importlib
 import math
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -125,6 +125,7 @@ class TrainResult:
     resumed_from: int
     precision: str            # what the forward passes computed in: fp32 or bf16 (:func:`precision_on`)
     device: str               # where it trained: cpu, cuda:0
+    prepare_seconds: float = 0.0   # making the job's inputs: restoring its splits where the store lacked them
 
 
 def job_class(method: str):
@@ -283,9 +284,11 @@ def train(method: str, dataset: str | Path, condition: str | None = None, params
     if noise not in NOISE_MODES:
         raise SpecError("--noise", noise, f"one of {', '.join(NOISE_MODES)}")
     settings = train_settings(method, params, epochs, batch_size, seed)
+    start = time.perf_counter()
     job = job_class(method)(method, settings, Path(dataset), condition, Path(results), resolve_device(device),
                             progress, recovery, dict(recovery_params or {}), noise)
-    return fit(job, job.run_dir(Path(out), run_label(method, settings)), progress)
+    prepared = time.perf_counter() - start
+    return replace(fit(job, job.run_dir(Path(out), run_label(method, settings)), progress), prepare_seconds=prepared)
 
 
 def fit(job, run_dir: Path, progress: bool = True) -> TrainResult:

@@ -97,6 +97,11 @@ class Stage:
     needed_by : tuple of str
         For a stage that makes inputs of later stages only: their keys. It counts as done
         when all of them are done.
+    prepare : tuple of (str, int, str)
+        Work on its inputs that the stage does first, unless a stage before it did: each a
+        (key, units, rate), e.g. a training's restoring of its train and val splits. An
+        estimate counts each key once (:func:`estimates`); the measured seconds of it (the
+        ``prepare_seconds`` fact) are left out of the stage's own rate.
     """
 
     key: str
@@ -110,6 +115,7 @@ class Stage:
     expect: dict | None = None
     inputs: tuple[str, ...] = ()
     needed_by: tuple[str, ...] = ()
+    prepare: tuple[tuple[str, int, str], ...] = ()
 
     def __post_init__(self):
         if self.kind not in KINDS:
@@ -300,6 +306,8 @@ class Ledger:
         self.entries[stage.key] = {"kind": stage.kind, "rate": stage.rate, "units": stage.units,
                                    "seconds": round(seconds, 3), "inputs_sha256": inputs_sha256, "facts": facts or {},
                                    "finished_utc": now}
+        if stage.prepare and not (facts or {}).get("copied_from"):
+            self.entries[stage.key]["prepared"] = [key for key, _, _ in stage.prepare]
         if self._sitting is not None:
             if not self._sitting["stages"]:
                 self.sittings.append(self._sitting)
@@ -311,11 +319,21 @@ class Ledger:
 
     def rate(self, name: str) -> float | None:
         """Measured seconds per unit of the finished stages of rate ``name`` that did their
-        work (not those that found it in the cache or copied it from a borrowed board)."""
+        work (not those that found it in the cache or copied it from a borrowed board),
+        without the time they spent preparing their inputs (:attr:`Stage.prepare`)."""
         done = [e for e in self.entries.values() if e.get("rate") == name and e.get("units")
                 and not (e.get("facts") or {}).get("from_cache") and not (e.get("facts") or {}).get("copied_from")]
         units = sum(e["units"] for e in done)
-        return sum(e["seconds"] for e in done) / units if units else None
+        seconds = sum(e["seconds"] - (e.get("facts") or {}).get("prepare_seconds", 0.0) for e in done)
+        return seconds / units if units else None
+
+    def prepared_now(self) -> set[str]:
+        """The preparations (:attr:`Stage.prepare` keys) that stages of this sitting did:
+        their work is in this machine's cache. An earlier sitting's may not be."""
+        if self._sitting is None or not self._sitting["stages"]:
+            return set()
+        return {key for e in self.entries.values() if e.get("sitting") == len(self.sittings)
+                for key in e.get("prepared", [])}
 
 
 @dataclass
@@ -436,15 +454,32 @@ def _copy_outputs(stage: Stage, source: Path, board: Path) -> None:
                 copy_file(examples, (board / relative).with_name(examples.name))
 
 
-def estimate(stage: Stage, ledger: Ledger, copied: bool = False) -> float:
+def estimate(stage: Stage, ledger: Ledger, copied: bool = False, prepared: set[str] | frozenset = frozenset()) -> float:
     """Seconds a stage should take: its units at the measured rate of its kind, else the
-    2-core figure (0 for a stage ``copied`` from a borrowed board)."""
+    2-core figure, plus its preparations not in ``prepared`` (0 for a stage ``copied``
+    from a borrowed board)."""
     if copied:
         return 0.0
-    rate = ledger.rate(stage.rate)
-    if rate is None:
-        rate = RATES.get(stage.rate, RATES.get(stage.kind, 1.0))
-    return stage.units * rate
+    own = stage.units * _rate(ledger, stage.rate, stage.kind)
+    return own + sum(units * _rate(ledger, rate, rate) for key, units, rate in stage.prepare if key not in prepared)
+
+
+def estimates(stages: list[Stage], ledger: Ledger, copied: set[str] | dict = frozenset()) -> list[float]:
+    """The estimates of stages that run in this order (:func:`estimate`), each preparation
+    counted for the first of them that needs it, unless a stage of this sitting did it
+    (``copied``: the keys of stages copied from a borrowed board)."""
+    prepared, out = ledger.prepared_now(), []
+    for stage in stages:
+        out.append(estimate(stage, ledger, stage.key in copied, prepared))
+        if stage.key not in copied:
+            prepared |= {key for key, _, _ in stage.prepare}
+    return out
+
+
+def _rate(ledger: Ledger, name: str, kind: str) -> float:
+    """Seconds per unit of rate ``name``: measured, else the 2-core figure."""
+    rate = ledger.rate(name)
+    return rate if rate is not None else RATES.get(name, RATES.get(kind, 1.0))
 
 
 def duration(seconds: float | None) -> str:
@@ -495,13 +530,15 @@ def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
              f"  board {sitting.board}; cache {sitting.cache}; seeds {' '.join(map(str, sitting.seeds))}; "
              f"device {sitting.device}; {len(statuses) - len(todo)} of {len(statuses)} stages done"]
     width = max((len(s.stage.what) for s in statuses), default=10)
+    expected = dict(zip((s.stage.key for s in todo), estimates([s.stage for s in todo], ledger,
+                                                                {s.stage.key for s in todo if s.source is not None})))
     for s in statuses:
         if s.done:
             state = f"done ({s.why})" if s.why else "done" + (f" in {duration(s.seconds)}" if s.seconds else "")
         else:
-            state = f"pending ({s.why}), ~{duration(estimate(s.stage, ledger, s.source is not None))}"
+            state = f"pending ({s.why}), ~{duration(expected[s.stage.key])}"
         lines.append(f"  {s.stage.kind:8s} {s.stage.what:{width}s} {s.stage.units:>9,} {s.stage.unit:8s} {state}")
-    left = sum(estimate(s.stage, ledger, s.source is not None) for s in todo)
+    left = sum(expected.values())
     lines.append(f"  pending: {len(todo)} stages, ~{duration(left)} on this machine (measured rates of finished "
                  "stages, else 2-core figures)")
     return "\n".join(lines)
@@ -589,8 +626,8 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 known = {s.key for s in todo}
                 if any(not s.done and s.stage.key not in known for s in plan(study, sitting)):
                     break
-            expected = estimate(stage, ledger, stage.key in sources)
-            left = sum(estimate(s, ledger, s.key in sources) for s in todo[i - 1:])
+            ahead = estimates(todo[i - 1:], ledger, sources)
+            expected, left = ahead[0], sum(ahead)
             if deadline is not None and time.perf_counter() + expected > deadline:
                 result.stopped = True
                 result.left = [s.key for s in todo[i - 1:]]
@@ -598,9 +635,8 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                              f"{duration(max(deadline - time.perf_counter(), 0))}. Done: "
                              f"{len(result.done_before) + len(result.ran)} stages; left: {len(result.left)} "
                              f"(~{duration(left)}). Run the same command again to go on.")
-                for rest in todo[i - 1:]:
-                    sitting.echo(f"  left: {rest.kind:8s} {rest.what} "
-                                 f"(~{duration(estimate(rest, ledger, rest.key in sources))})")
+                for rest, seconds in zip(todo[i - 1:], ahead):
+                    sitting.echo(f"  left: {rest.kind:8s} {rest.what} (~{duration(seconds)})")
                 _say_what_to_keep(study, sitting)
                 result.seconds = time.perf_counter() - start
                 return result

@@ -58,7 +58,16 @@ def training_facts(result, model: str) -> dict:
     """What the ledger keeps of a training (a :class:`rsobench.learn.train.TrainResult`):
     its epochs, the model's name in reports, and where and in what precision it ran, so a
     report says which models the faster trainer's bfloat16 steps trained."""
-    return {"epochs": result.epochs, "model": model, "precision": result.precision, "device": result.device}
+    return {"epochs": result.epochs, "model": model, "precision": result.precision, "device": result.device,
+            "prepare_seconds": round(result.prepare_seconds, 3)}
+
+
+def split_restoration(spec, condition: str, method: str, params: dict | None = None,
+                      noise: str = "estimated") -> tuple[str, int, str]:
+    """A training's preparation (:attr:`rsobench.study.engine.Stage.prepare`): restoring
+    ``spec``'s train and val splits with a recovery method, before the first epoch."""
+    return (f"restore/{spec.dataset_id}/{condition}/{recovery_label(method, params, noise)}/train+val",
+            split_size(spec, "train") + split_size(spec, "val"), f"restore:{method}")
 
 
 def _epochs(sitting: Sitting, folder: Path, epochs: int | None, samples: int | None, train_samples: int = 0):
@@ -177,7 +186,8 @@ def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by
     return Stage(f"train/{spec.dataset_id}/{condition}/{Path(checkpoint).parent.name}", "train", what,
                  (checkpoint, str(Path(checkpoint).with_name("log.csv"))), run,
                  settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
-                 _expect([(spec, (checkpoint,))], method, settings.preset), needed_by=needed_by)
+                 _expect([(spec, (checkpoint,))], method, settings.preset), needed_by=needed_by,
+                 prepare=_unet_inputs(spec, condition, method, upstream, noise))
 
 
 def trained_label(method: str, params: dict | None, seed: int, noise: str = "estimated") -> str:
@@ -244,7 +254,14 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
     return Stage(f"train/{spec.dataset_id}/{condition}/{run_label(method, settings)}", "train",
                  f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs), "
                  f"scored on {where}", outputs, run, settings.epochs * split_size(spec, "train"), "samples",
-                 f"train:{method}", _expect(files, method, settings.preset))
+                 f"train:{method}", _expect(files, method, settings.preset),
+                 prepare=_unet_inputs(spec, condition, method, None, noise))
+
+
+def _unet_inputs(spec, condition: str, method: str, upstream: dict | None, noise: str) -> tuple:
+    """A U-Net training's preparation: ``gk-unet`` restores its train and val splits with
+    GK-Tikhonov (``upstream``: its parameters) first; ``unet`` reads the degraded frames."""
+    return (split_restoration(spec, condition, "gk-tikhonov", upstream, noise),) if method == "gk-unet" else ()
 
 
 def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int | None,
@@ -296,7 +313,16 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
         what += f", scored on {len(targets)} columns"
     return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "train", what, outputs, run,
                  settings.epochs * (subset or split_size(spec, "train")), "samples", f"train:{method}",
-                 _expect(files, method, settings.preset))
+                 _expect(files, method, settings.preset),
+                 prepare=_pose_inputs(spec, condition, variant, variant_params, noise))
+
+
+def _pose_inputs(spec, condition: str, variant: str, variant_params: dict, noise: str) -> tuple:
+    """A pose training's preparation: restoring its train and val splits with the recovery
+    variant (none for ``none`` and ``clean``, which read the frames as every training does)."""
+    if variant in ("none", CLEAN):
+        return ()
+    return (split_restoration(spec, condition, variant, variant_params, noise),)
 
 
 def control_stage(spec, method: str, variant: str = "none", variant_params: dict | None = None,

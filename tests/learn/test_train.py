@@ -185,6 +185,7 @@ def test_gk_unet_trains_on_stored_gk_restorations(tiny_dataset, tmp_path):
     assert checkpoint["input"]["recovery"] == "gk-tikhonov" and checkpoint["input"]["params"]["iterations"] == 10
     stored = list((tmp_path / "results" / "iss-tiny-1.0.0" / "nominal").glob("*/restored/gk-tikhonov-*/entry.json"))
     assert {p.parts[-4] for p in stored} == {"train", "val"}          # computed once into the store, reused later
+    assert result.prepare_seconds > 0                                   # the restoring, which a study's rates keep apart
     record = evaluate("gk-unet", tiny_dataset, out=tmp_path / "results", params={"checkpoint": str(result.best)},
                       progress=False).record
     assert record["method"]["label"] == result.folder.name and record["failed"] == 0     # gk-unet-cpu-<hash>

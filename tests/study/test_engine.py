@@ -219,6 +219,31 @@ def test_a_stage_that_found_its_work_in_the_cache_is_left_out_of_the_rates(tiny_
     assert engine.Ledger(board, "cards").rate("render") is None           # ~0 s for 32 frames is not a rate
 
 
+def test_a_shared_preparation_is_estimated_once_and_kept_out_of_the_training_rate(tmp_path):
+    from rsobench.bench.records import hardware
+
+    restoring = ("restore/d/nominal/gk-unet-cpu/train+val", 1_000, "restore:gk-unet")
+
+    def training(key: str, prepare=()) -> Stage:
+        return Stage(key, "train", key, (f"{key}.txt",), lambda sitting: None, 100, "samples",
+                     "train:resnet18-svd", prepare=prepare)
+
+    first, second, plain = training("a", (restoring,)), training("b", (restoring,)), training("c")
+    train_rate, restore_rate = engine.RATES["train:resnet18-svd"], engine.RATES["restore:gk-unet"]
+    ledger = engine.Ledger(tmp_path, "toy")
+    assert engine.estimates([first, second, plain], ledger) == pytest.approx(
+        [100 * train_rate + 1_000 * restore_rate, 100 * train_rate, 100 * train_rate])
+    assert engine.estimates([first, second], ledger, copied={"a"}) == pytest.approx(
+        [0.0, 100 * train_rate + 1_000 * restore_rate])          # a copied stage restores nothing
+
+    ledger.begin_sitting(hardware())
+    ledger.finish(first, 50.0, None, {"prepare_seconds": 40.0})
+    assert ledger.rate("train:resnet18-svd") == pytest.approx(0.1)        # 10 s of training for 100 samples
+    assert engine.estimates([second], ledger) == pytest.approx([10.0])    # this sitting restored it
+    later = engine.Ledger(tmp_path, "toy")                                # another sitting, maybe another cache
+    assert engine.estimates([second], later) == pytest.approx([10.0 + 1_000 * restore_rate])
+
+
 def test_tables_rebuilds_the_tables_from_the_records_alone_and_runs_nothing_else(tiny_board, tmp_path, capsys):
     board, _, _ = tiny_board
     board = shutil.copytree(board, tmp_path / "board")

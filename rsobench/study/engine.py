@@ -14,6 +14,8 @@ Big intermediates (renders, restored-image stores, training checkpoints) live in
 outside the work tree (``--cache``, ``$RSOBENCH_CACHE``, default ``~/.cache/rsobench``). A
 pending stage whose inputs are missing there regenerates them deterministically (the same
 spec gives the same bytes) and says so; a done stage never reruns because they are gone.
+The time spent generating a dataset again is the sitting's: the ledger keeps it as the
+stage's ``regenerated_seconds`` fact, out of the stage's time and its kind's rate.
 A stage that only makes inputs for later stages (a U-Net whose restorations the pose
 models train on) counts as done when every stage that needs it is done.
 
@@ -157,6 +159,8 @@ class Sitting:
     borrows: tuple[Path, ...] = ()      # the boards the study may copy finished outputs from
     reused: bool = field(default=False, init=False)     # the running stage found its work done in the cache
                                                         # (its time is then left out of the rates)
+    regenerated: dict = field(default_factory=dict, init=False)   # dataset id -> seconds the running stage spent
+                                                                  # generating it again (out of its time)
 
     @property
     def data(self) -> Path:
@@ -184,7 +188,9 @@ class Sitting:
             return folder
         self.echo(f"    {spec.dataset_id} is not in the cache ({self.data}): generating it (the same spec gives "
                   "the same bytes)")
+        t0 = time.perf_counter()
         generate(spec, out=self.data, progress=self.progress)
+        self.regenerated[spec.dataset_id] = time.perf_counter() - t0
         card = self.board / DATASET_CARDS / f"{spec.dataset_id}.json"
         if card.is_file():
             expected, made = json.loads(card.read_text()), dataset_card(folder)
@@ -649,7 +655,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                     facts = {"copied_from": str(sources[stage.key])}
                     sitting.echo(f"    copied from {sources[stage.key]}")
                 else:
-                    sitting.reused = False
+                    sitting.reused, sitting.regenerated = False, {}
                     facts = stage.run(sitting)
                     if sitting.reused:
                         facts = {**(facts if isinstance(facts, dict) else {}), "from_cache": True}
@@ -659,13 +665,19 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 _say_what_to_keep(study, sitting)
                 raise
             seconds = time.perf_counter() - t0
+            regenerated = {} if stage.kind == "dataset" or stage.key in sources else dict(sitting.regenerated)
+            if regenerated:          # a dataset this machine's cache lacked: the sitting's time, not the stage's
+                seconds -= sum(regenerated.values())
+                facts = {**(facts if isinstance(facts, dict) else {}),
+                         "regenerated_seconds": {k: round(v, 3) for k, v in regenerated.items()}}
             missing = [o for o in stage.outputs if not (sitting.board / o).is_file()]
             if missing:
                 raise DatasetError(f"study {study.name}: stage {stage.key} finished without writing "
                                    f"{sitting.board / missing[0]}")
             ledger.finish(stage, seconds, inputs_sha256(sitting.board, stage), facts if isinstance(facts, dict) else None)
             result.ran.append(stage.key)
-            sitting.echo(f"    done in {duration(seconds)}")
+            sitting.echo(f"    done in {duration(seconds)}" + (f" (and {duration(sum(regenerated.values()))} "
+                         f"generating {', '.join(regenerated)} again)" if regenerated else ""))
         statuses = plan(study, sitting)       # stages the finished ones made possible
     result.seconds = time.perf_counter() - start
     sitting.echo(f"study {study.name}: {len(result.ran)} stages run, {len(result.done_before)} done before, in "

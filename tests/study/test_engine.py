@@ -62,6 +62,10 @@ def test_a_wiped_cache_reruns_nothing_and_a_deleted_record_reruns_its_stage_alon
     others = [k for k in before if k.startswith("records/") and not k.startswith(gone[:-len(".json")])]
     assert [k for k in others if after[k] != before[k]] == []               # no other record rewritten
     assert any("not in the cache" in line for line in lines)                # the dataset, regenerated
+    entry = json.loads((board / "study.json").read_text())["stages"]["restore/iss-tiny-1.0.0/nominal/gk-tikhonov"]
+    regenerated = entry["facts"]["regenerated_seconds"]["iss-tiny-1.0.0"]
+    assert regenerated > entry["seconds"] > 0             # the rendering is the sitting's time, not the restore's
+    assert any("generating iss-tiny-1.0.0 again" in line for line in lines)
     card = json.loads((board / "datasets/iss-tiny-1.0.0.json").read_text())
     remade = engine.dataset_card(tmp_path / "new-cache" / "data" / "iss-tiny-1.0.0")
     assert remade["files_sha256"] == card["files_sha256"] and not any("warning" in line for line in lines)

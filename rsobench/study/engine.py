@@ -100,10 +100,14 @@ class Stage:
         For a stage that makes inputs of later stages only: their keys. It counts as done
         when all of them are done.
     prepare : tuple of (str, int, str)
-        Work on its inputs that the stage does first, unless a stage before it did: each a
-        (key, units, rate), e.g. a training's restoring of its train and val splits. An
-        estimate counts each key once (:func:`estimates`); the measured seconds of it (the
-        ``prepare_seconds`` fact) are left out of the stage's own rate.
+        Work on its inputs that the stage does first where the cache lacks it: each a (key,
+        units, rate), e.g. generating its dataset again, or a training's restoring of its
+        train and val splits. The key ``data:<glob>`` or ``results:<glob>`` names what the
+        work leaves under :attr:`Sitting.data` or :attr:`Sitting.results`
+        (:meth:`Sitting.in_cache`). An estimate counts each key once, and not where the
+        cache holds it (:func:`estimates`); the measured seconds of it (the
+        ``regenerated_seconds`` and ``prepare_seconds`` facts) are left out of the stage's
+        own time and rate.
     """
 
     key: str
@@ -176,6 +180,14 @@ class Sitting:
     def checkpoints(self) -> Path:
         """The study's training runs (``last.pt``, ``best.pt``, ``log.csv``)."""
         return self.cache / self.study.name / "checkpoints"
+
+    def in_cache(self, key: str) -> bool:
+        """Whether the work of a preparation (:attr:`Stage.prepare`) is in this sitting's
+        cache: its key's glob matches under :attr:`data` (``data:``) or :attr:`results`
+        (``results:``); False for a key of any other form."""
+        root, sep, pattern = key.partition(":")
+        base = {"data": self.data, "results": self.results}.get(root) if sep and pattern else None
+        return base is not None and base.is_dir() and next(base.glob(pattern), None) is not None
 
     def dataset(self, spec) -> Path:
         """The folder of ``spec``'s dataset in the cache, generated first where it is not
@@ -470,16 +482,23 @@ def estimate(stage: Stage, ledger: Ledger, copied: bool = False, prepared: set[s
     return own + sum(units * _rate(ledger, rate, rate) for key, units, rate in stage.prepare if key not in prepared)
 
 
-def estimates(stages: list[Stage], ledger: Ledger, copied: set[str] | dict = frozenset()) -> list[float]:
+def estimates(stages: list[Stage], ledger: Ledger, copied: set[str] | dict = frozenset(),
+              cached: set[str] | frozenset = frozenset()) -> list[float]:
     """The estimates of stages that run in this order (:func:`estimate`), each preparation
-    counted for the first of them that needs it, unless a stage of this sitting did it
-    (``copied``: the keys of stages copied from a borrowed board)."""
-    prepared, out = ledger.prepared_now(), []
+    counted for the first of them that needs it, unless a stage of this sitting did it or
+    its key is in ``cached`` (:func:`cached_preparations`; ``copied``: the keys of stages
+    copied from a borrowed board)."""
+    prepared, out = ledger.prepared_now() | set(cached), []
     for stage in stages:
         out.append(estimate(stage, ledger, stage.key in copied, prepared))
         if stage.key not in copied:
             prepared |= {key for key, _, _ in stage.prepare}
     return out
+
+
+def cached_preparations(stages: list[Stage], sitting: Sitting) -> set[str]:
+    """The keys of the ``stages``' preparations whose work ``sitting``'s cache holds."""
+    return {key for stage in stages for key, _, _ in stage.prepare if sitting.in_cache(key)}
 
 
 def _rate(ledger: Ledger, name: str, kind: str) -> float:
@@ -536,8 +555,9 @@ def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
              f"  board {sitting.board}; cache {sitting.cache}; seeds {' '.join(map(str, sitting.seeds))}; "
              f"device {sitting.device}; {len(statuses) - len(todo)} of {len(statuses)} stages done"]
     width = max((len(s.stage.what) for s in statuses), default=10)
-    expected = dict(zip((s.stage.key for s in todo), estimates([s.stage for s in todo], ledger,
-                                                                {s.stage.key for s in todo if s.source is not None})))
+    pending = [s.stage for s in todo]
+    expected = dict(zip((s.key for s in pending), estimates(pending, ledger, {s.stage.key for s in todo if s.source},
+                                                            cached_preparations(pending, sitting))))
     for s in statuses:
         if s.done:
             state = f"done ({s.why})" if s.why else "done" + (f" in {duration(s.seconds)}" if s.seconds else "")
@@ -622,6 +642,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
     while True:
         todo = [s.stage for s in statuses if not s.done]
         sources = {s.stage.key: s.source for s in statuses if s.source is not None}
+        cached = cached_preparations(todo, sitting)
         if not todo:
             break
         again = [s.key for s in todo if s.key in result.ran and not s.inputs]
@@ -632,7 +653,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 known = {s.key for s in todo}
                 if any(not s.done and s.stage.key not in known for s in plan(study, sitting)):
                     break
-            ahead = estimates(todo[i - 1:], ledger, sources)
+            ahead = estimates(todo[i - 1:], ledger, sources, cached)
             expected, left = ahead[0], sum(ahead)
             if deadline is not None and time.perf_counter() + expected > deadline:
                 result.stopped = True

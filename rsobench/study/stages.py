@@ -11,6 +11,7 @@ counts as done.
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 from typing import Callable
@@ -30,6 +31,7 @@ def frames(spec) -> int:
     return math.prod(o.steps) if o.kind == "euler-grid" else o.count
 
 
+@functools.lru_cache(maxsize=16)     # ~0.1 s on the 24^3 grid, asked by each of a study's stages
 def renders(spec) -> int:
     """Renders a spec's dataset takes: its frames, or with ``render.duplicates = "once"``
     its distinct rotations."""
@@ -62,12 +64,20 @@ def training_facts(result, model: str) -> dict:
             "prepare_seconds": round(result.prepare_seconds, 3)}
 
 
-def split_restoration(spec, condition: str, method: str, params: dict | None = None,
-                      noise: str = "estimated") -> tuple[str, int, str]:
-    """A training's preparation (:attr:`rsobench.study.engine.Stage.prepare`): restoring
-    ``spec``'s train and val splits with a recovery method, before the first epoch."""
-    return (f"restore/{spec.dataset_id}/{condition}/{recovery_label(method, params, noise)}/train+val",
-            split_size(spec, "train") + split_size(spec, "val"), f"restore:{method}")
+def dataset_generation(spec) -> tuple[str, int, str]:
+    """A stage's preparation (:attr:`rsobench.study.engine.Stage.prepare`) where the cache
+    lacks ``spec``'s dataset: generating it, its renders at the render rate."""
+    return (f"data:{spec.dataset_id}/manifest.json", renders(spec), "render")
+
+
+def split_restoration(spec, condition: str, method: str, params: dict | None = None, noise: str = "estimated",
+                      splits: tuple[str, ...] = ("train", "val")) -> tuple[tuple[str, int, str], ...]:
+    """A training's preparations (:attr:`rsobench.study.engine.Stage.prepare`): restoring
+    ``spec``'s train and val splits with a recovery method, before the first epoch; each
+    keyed by the restored-image store's entry it leaves (:mod:`rsobench.methods.store`)."""
+    label = recovery_label(method, params, noise)
+    return tuple((f"results:{spec.dataset_id}/{condition}/{split}/restored/{label}-{'?' * 12}/entry.json",
+                  split_size(spec, split), f"restore:{method}") for split in splits)
 
 
 def _epochs(sitting: Sitting, folder: Path, epochs: int | None, samples: int | None, train_samples: int = 0):
@@ -144,7 +154,7 @@ def restore_stage(spec, method: str, params: dict | None = None, condition: str 
 
     return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore",
                  f"{label} on {spec.dataset_id}/{condition} test", files, run, split_size(spec, "test"), "images",
-                 f"restore:{method}", _expect([(spec, files)], method))
+                 f"restore:{method}", _expect([(spec, files)], method), prepare=(dataset_generation(spec),))
 
 
 def unet_checkpoint(spec, method: str, seed: int, epochs: int | None, condition: str,
@@ -187,7 +197,7 @@ def unet_train_stage(spec, method: str, seed: int, epochs: int | None, needed_by
                  (checkpoint, str(Path(checkpoint).with_name("log.csv"))), run,
                  settings.epochs * split_size(spec, "train"), "samples", f"train:{method}",
                  _expect([(spec, (checkpoint,))], method, settings.preset), needed_by=needed_by,
-                 prepare=_unet_inputs(spec, condition, method, upstream, noise))
+                 prepare=(dataset_generation(spec), *_unet_inputs(spec, condition, method, upstream, noise)))
 
 
 def trained_label(method: str, params: dict | None, seed: int, noise: str = "estimated") -> str:
@@ -220,7 +230,8 @@ def unet_score_stage(spec, method: str, checkpoint: str, home_spec=None, home_co
     files = record_files(spec, condition, "recovery", label)
     return Stage(f"restore/{spec.dataset_id}/{condition}/{label}", "restore", f"{label} on {spec.dataset_id}/{condition} "
                  "test", files, run, split_size(spec, "test"), "images", f"restore:{method}",
-                 _expect([(spec, files)], method, (params or {}).get("preset", "cpu")))
+                 _expect([(spec, files)], method, (params or {}).get("preset", "cpu")),
+                 prepare=(dataset_generation(spec),))
 
 
 def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None = None,
@@ -255,13 +266,18 @@ def unet_stage(spec, method: str, seed: int, targets: tuple, epochs: int | None 
                  f"train {method} on {spec.dataset_id}/{condition}, seed {seed} ({settings.epochs} epochs), "
                  f"scored on {where}", outputs, run, settings.epochs * split_size(spec, "train"), "samples",
                  f"train:{method}", _expect(files, method, settings.preset),
-                 prepare=_unet_inputs(spec, condition, method, None, noise))
+                 prepare=(*_generations(t for t, _ in targets), *_unet_inputs(spec, condition, method, None, noise)))
 
 
 def _unet_inputs(spec, condition: str, method: str, upstream: dict | None, noise: str) -> tuple:
     """A U-Net training's preparation: ``gk-unet`` restores its train and val splits with
     GK-Tikhonov (``upstream``: its parameters) first; ``unet`` reads the degraded frames."""
-    return (split_restoration(spec, condition, "gk-tikhonov", upstream, noise),) if method == "gk-unet" else ()
+    return split_restoration(spec, condition, "gk-tikhonov", upstream, noise) if method == "gk-unet" else ()
+
+
+def _generations(specs) -> tuple[tuple[str, int, str], ...]:
+    """The dataset generations (:func:`dataset_generation`) of the distinct ``specs``, in order."""
+    return tuple(dict.fromkeys(dataset_generation(spec) for spec in specs))
 
 
 def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int | None,
@@ -314,7 +330,8 @@ def pose_stage(spec, variant: str, variant_params: dict, seed: int, epochs: int 
     return Stage(f"train/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "train", what, outputs, run,
                  settings.epochs * (subset or split_size(spec, "train")), "samples", f"train:{method}",
                  _expect(files, method, settings.preset),
-                 prepare=_pose_inputs(spec, condition, variant, variant_params, noise))
+                 prepare=(*_generations([spec, *(t for t, _ in score_on)]),
+                          *_pose_inputs(spec, condition, variant, variant_params, noise)))
 
 
 def _pose_inputs(spec, condition: str, variant: str, variant_params: dict, noise: str) -> tuple:
@@ -322,7 +339,7 @@ def _pose_inputs(spec, condition: str, variant: str, variant_params: dict, noise
     variant (none for ``none`` and ``clean``, which read the frames as every training does)."""
     if variant in ("none", CLEAN):
         return ()
-    return (split_restoration(spec, condition, variant, variant_params, noise),)
+    return split_restoration(spec, condition, variant, variant_params, noise)
 
 
 def control_stage(spec, method: str, variant: str = "none", variant_params: dict | None = None,
@@ -342,9 +359,12 @@ def control_stage(spec, method: str, variant: str = "none", variant_params: dict
                                         progress=sitting.progress, noise=noise))
 
     files = record_files(spec, condition, "pose", label, rlabel)
+    prepare = (dataset_generation(spec),)
+    if method == "nearest-train" and variant not in ("none", CLEAN):      # it looks up the restored train split
+        prepare += split_restoration(spec, condition, variant, variant_params, noise, splits=("train",))
     return Stage(f"evaluate/{spec.dataset_id}/{condition}/{method}/{rlabel}/{label}", "evaluate",
                  f"{label} on {rlabel} of {spec.dataset_id}/{condition}", files, run, split_size(spec, "test"),
-                 "images", "evaluate", _expect([(spec, files)], method))
+                 "images", "evaluate", _expect([(spec, files)], method), prepare=prepare)
 
 
 def record_inputs(stages: list[Stage]) -> tuple[str, ...]:

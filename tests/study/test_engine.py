@@ -248,6 +248,33 @@ def test_a_shared_preparation_is_estimated_once_and_kept_out_of_the_training_rat
     assert engine.estimates([second], later) == pytest.approx([10.0 + 1_000 * restore_rate])
 
 
+def test_a_preparation_whose_work_is_in_the_cache_is_left_out_of_the_estimate(tmp_path):
+    from rsobench.dataset.spec import find_spec, load_spec
+    from rsobench.study.stages import first_condition, renders, restore_stage, split_restoration
+
+    spec, study = load_spec(find_spec("iss-tiny")), get_study("tiny")
+    sitting = _sitting(tmp_path / "board", tmp_path / "cache")
+    stage, ledger = restore_stage(spec, "gk-tikhonov"), engine.Ledger(tmp_path / "board", study.name)
+    own = stage.units * engine.RATES["restore:gk-tikhonov"]
+    generating = renders(spec) * engine.RATES["render"]
+    assert engine.estimates([stage], ledger, cached=engine.cached_preparations([stage], sitting)) == pytest.approx(
+        [own + generating])                                                     # a new machine renders it first
+    manifest = sitting.data / spec.dataset_id / "manifest.json"
+    manifest.parent.mkdir(parents=True)
+    manifest.write_text("{}")
+    assert engine.cached_preparations([stage], sitting) == {stage.prepare[0][0]}
+    assert engine.estimates([stage], ledger, cached={stage.prepare[0][0]}) == pytest.approx([own])
+
+    condition = first_condition(spec)
+    train, val = split_restoration(spec, condition, "unet", {"checkpoint": "best.pt"})
+    store = sitting.results / spec.dataset_id / condition
+    for split, label in (("train", "unet-cpu-0123456789ab"), ("val", "unet-cpu-oracle-noise-0123456789ab")):
+        (store / split / "restored" / label).mkdir(parents=True)
+        (store / split / "restored" / label / "entry.json").write_text("{}")
+    assert sitting.in_cache(train[0]) and not sitting.in_cache(val[0])       # another label's entry is not it
+    assert not sitting.in_cache("restore/d/nominal/unet-cpu/train+val")       # a key of no known root
+
+
 def test_tables_rebuilds_the_tables_from_the_records_alone_and_runs_nothing_else(tiny_board, tmp_path, capsys):
     board, _, _ = tiny_board
     board = shutil.copytree(board, tmp_path / "board")

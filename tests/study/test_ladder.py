@@ -226,10 +226,14 @@ def test_recovery_pose_stages_join_only_rungs_with_headroom(tmp_path, specs):
                                                                 ("gk-tikhonov", "unet-cpu", "gk-unet-cpu"))]
     assert len(gated) == 9 and all(k.startswith("train/iss-ladder-1.0.0/r0-50mm/") for k in gated)
     stages = {s.key: s for s in ladder_stages(sitting, specs)}
-    restorations = {stages[k].prepare for k in gated}               # one a variant, its 3 seeds share it
+    def restoring(key: str) -> tuple:
+        return tuple(p for p in stages[key].prepare if p[0].startswith("results:"))
+
+    restorations = {restoring(k) for k in gated}                    # one a variant, its 3 seeds share it
     assert {p[0][2] for p in restorations} == {"restore:gk-tikhonov", "restore:unet", "restore:gk-unet"}
-    assert len(restorations) == 3
-    assert not any(stages[k].prepare for k in keys if "/resnet18-svd/none/" in k or "/resnet18-svd/clean/" in k)
+    assert len(restorations) == 3 and all(len(p) == 2 for p in restorations)          # its train and val splits
+    assert not any(restoring(k) for k in keys if "/resnet18-svd/none/" in k or "/resnet18-svd/clean/" in k)
+    assert all(stages[k].prepare[0][0].startswith("data:") for k in gated)          # the dataset, where the cache lacks it
 
 
 def test_the_table_shows_the_seeds_in_the_board_so_far(tmp_path):

@@ -95,6 +95,24 @@ def files_sha256(manifest: dict) -> str:
     return canonical_sha256({k: (v["sha256"] if isinstance(v, dict) else v) for k, v in manifest["files"].items()})
 
 
+def files_sha256_by_part(manifest: dict, split_of: dict[int, str]) -> dict[str, str]:
+    """:func:`files_sha256` of each part of a dataset: its images by folder and split
+    (``clean/train``, ``degraded/nominal/test``; ``split_of`` maps sample ids to splits),
+    the ePSFs (``psf``) and each other file, so that two folders of one spec that differ
+    can say where."""
+    from ..files import canonical_sha256
+
+    parts: dict[str, dict] = {}
+    for relative, value in manifest["files"].items():
+        path = Path(relative)
+        if path.suffix == ".exr" and path.stem.isdigit() and int(path.stem) in split_of:
+            part = f"{path.parent.as_posix()}/{split_of[int(path.stem)]}"
+        else:
+            part = path.parts[0]
+        parts.setdefault(part, {})[relative] = value["sha256"] if isinstance(value, dict) else value
+    return {part: canonical_sha256(files) for part, files in sorted(parts.items())}
+
+
 def load_index(path: str | Path, condition: str | None = None):
     """The index of a finished dataset as a pandas DataFrame.
 

@@ -207,9 +207,12 @@ class Sitting:
         if card.is_file():
             expected, made = json.loads(card.read_text()), dataset_card(folder)
             if made["files_sha256"] != expected["files_sha256"]:
-                self.echo(f"    warning: the regenerated {spec.dataset_id} differs from the board's card (files "
-                          f"sha256 {made['files_sha256'][:12]}, the card's {expected['files_sha256'][:12]}): another "
-                          "CPU may render differently")
+                parts = card_differences(expected, made)
+                where = (f"in {', '.join(parts)}" if parts is not None else
+                         "(the card, older than rsobench's hash of each part, cannot say where)")
+                self.echo(f"    warning: the regenerated {spec.dataset_id} differs from the board's card {where} "
+                          f"(files sha256 {made['files_sha256'][:12]}, the card's {expected['files_sha256'][:12]}): "
+                          "another CPU may render differently")
         return folder
 
     def note_training(self, result) -> None:
@@ -245,14 +248,16 @@ class Sitting:
 
 def dataset_card(folder: Path) -> dict:
     """What the board keeps of a dataset: its id, spec hash, split counts and facts
-    (``splits``: duplicates, leakage), the sha256 of every file's hash (from its manifest),
-    and the observation's facts that tables quote: range, elevation, airmass and object
-    size (``geometry``) and per condition the built ePSF's FWHM, the spec's figure and how
-    many FWHMs span the object (``conditions``)."""
-    from ..dataset.layout import files_sha256
+    (``splits``: duplicates, leakage), the sha256 of every file's hash (from its manifest)
+    and of each part's (``parts_sha256``: the images by folder and split, the ePSFs, each
+    other file), and the observation's facts that tables quote: range, elevation, airmass
+    and object size (``geometry``) and per condition the built ePSF's FWHM, the spec's
+    figure and how many FWHMs span the object (``conditions``)."""
+    from ..dataset.layout import files_sha256, files_sha256_by_part, load_index
     from ..sim.units import airmass
 
     manifest = json.loads((folder / "manifest.json").read_text())
+    index = load_index(folder)
     geo, scale = manifest["geometry"], manifest["camera"]["pixel_scale_arcsec"]
     span = float(geo["object_span_px"])
     conditions = {}
@@ -264,11 +269,21 @@ def dataset_card(folder: Path) -> dict:
                             "kernel_px": facts["psf"].get("kernel_px")}
     return {"dataset_id": manifest["dataset_id"], "spec_sha256": manifest["spec_sha256"],
             "counts": manifest["counts"], "splits": manifest.get("splits"), "files_sha256": files_sha256(manifest),
+            "parts_sha256": files_sha256_by_part(manifest, dict(zip(index.sample_id.tolist(), index.split.tolist()))),
             "geometry": {"time_utc": geo.get("time_utc"), "range_m": geo["range_m"],
                          "elevation_deg": geo["elevation_deg"], "airmass": airmass(geo["elevation_deg"]),
                          "phase_angle_deg": geo.get("phase_angle_deg"), "object_span_px": span,
                          "pixel_scale_arcsec": scale, "render_samples": manifest["spec"]["render"]["samples"]},
             "conditions": conditions}
+
+
+def card_differences(expected: dict, made: dict) -> list[str] | None:
+    """The parts (:func:`dataset_card`'s ``parts_sha256``) in which two cards of one
+    dataset differ; None where ``expected`` is a card from before parts were kept."""
+    if "parts_sha256" not in expected:
+        return None
+    ours, theirs = made["parts_sha256"], expected["parts_sha256"]
+    return [part for part in sorted(set(ours) | set(theirs)) if ours.get(part) != theirs.get(part)]
 
 
 def cache_folder(cache: str | Path | None = None) -> Path:

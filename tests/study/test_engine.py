@@ -12,7 +12,10 @@ from pathlib import Path
 
 import pytest
 
+import pandas as pd
+
 from rsobench.cli import main
+from rsobench.dataset.layout import files_sha256_by_part
 from rsobench.errors import SpecError
 from rsobench.study import engine
 from rsobench.study.engine import Sitting, Stage, Study, parse_until, plan, run_study
@@ -31,7 +34,6 @@ def _sitting(board: Path, cache: Path, lines: list | None = None) -> Sitting:
 
 def test_every_stage_leaves_its_outputs_and_the_tables_come_from_them(tiny_board):
     board, _, result = tiny_board
-    import pandas as pd
 
     assert {k.split("/")[0] for k in result.ran} == {"dataset", "train", "restore", "evaluate", "table", "report"}
     assert all(s.done for s in plan(get_study("tiny"), _sitting(board, Path("/nonexistent"))))
@@ -69,7 +71,21 @@ def test_a_wiped_cache_reruns_nothing_and_a_deleted_record_reruns_its_stage_alon
     card = json.loads((board / "datasets/iss-tiny-1.0.0.json").read_text())
     remade = engine.dataset_card(tmp_path / "new-cache" / "data" / "iss-tiny-1.0.0")
     assert remade["files_sha256"] == card["files_sha256"] and not any("warning" in line for line in lines)
+    assert remade["parts_sha256"] == card["parts_sha256"] and engine.card_differences(card, remade) == []
     assert remade["files_sha256"] == engine.dataset_card(cache / "data" / "iss-tiny-1.0.0")["files_sha256"]
+
+
+def test_a_card_says_in_which_part_a_regenerated_dataset_differs(tiny_dataset):
+    card = engine.dataset_card(tiny_dataset)
+    assert {"clean/train", "clean/test", "degraded/nominal/val", "psf", "index.parquet"} <= set(card["parts_sha256"])
+    manifest = json.loads((tiny_dataset / "manifest.json").read_text())
+    index = pd.read_parquet(tiny_dataset / "index.parquet")
+    one_train_image = f"clean/{int(index[index.split == 'train'].sample_id.iloc[0]):06d}.exr"
+    manifest["files"][one_train_image] = "0" * 64                        # one train render differs
+    split_of = dict(zip(index.sample_id.tolist(), index.split.tolist()))
+    other = {**card, "parts_sha256": files_sha256_by_part(manifest, split_of)}
+    assert engine.card_differences(card, other) == ["clean/train"]
+    assert engine.card_differences({k: v for k, v in card.items() if k != "parts_sha256"}, other) is None
 
 
 def test_until_starts_no_stage_it_cannot_finish(tmp_path, capsys):

@@ -362,7 +362,8 @@ def _cards_html(board: Board) -> str:
     for path in sorted((board.path / "datasets").glob("*.json")):
         card = json.loads(path.read_text())
         geo = card.get("geometry") or {}
-        facts = [f"spec sha256 <code>{_e(card.get('spec_sha256', '')[:16])}</code>",
+        facts = [f"spec sha256 <code>{_e(card.get('spec_sha256', '')[:16])}</code>, files sha256 "
+                 f"<code>{_e(card.get('files_sha256', '')[:12])}</code>",
                  "splits " + ", ".join(f"{k} {v}" for k, v in (card.get("counts") or {}).items())]
         if geo:
             facts.append(f"range {geo['range_m'] / 1e3:.0f} km, elevation {geo['elevation_deg']:.1f} deg, object "

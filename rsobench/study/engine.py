@@ -192,7 +192,9 @@ class Sitting:
     def dataset(self, spec) -> Path:
         """The folder of ``spec``'s dataset in the cache, generated first where it is not
         there (it says so). A regenerated dataset is checked against the board's card of it
-        (``datasets/<dataset_id>.json``, written by the dataset stage)."""
+        (``datasets/<dataset_id>.json``, written by the dataset stage); one that differs gets
+        a card of its own beside it (``datasets/<dataset_id>-<files sha256, 12 digits>.json``),
+        so every version of the bytes that the board's records name has one."""
         from ..dataset.generate import dataset_folder, generate
 
         folder = dataset_folder(spec, self.data)
@@ -210,9 +212,13 @@ class Sitting:
                 parts = card_differences(expected, made)
                 where = (f"in {', '.join(parts)}" if parts is not None else
                          "(the card, older than rsobench's hash of each part, cannot say where)")
+                other = card.with_name(f"{spec.dataset_id}-{made['files_sha256'][:12]}.json")
+                if not other.is_file():
+                    write_json(other, made)
                 self.echo(f"    warning: the regenerated {spec.dataset_id} differs from the board's card {where} "
                           f"(files sha256 {made['files_sha256'][:12]}, the card's {expected['files_sha256'][:12]}): "
-                          "another CPU may render differently")
+                          f"another CPU may render differently. Records made from it say so (their dataset's "
+                          f"files_sha256); its card is {other.relative_to(self.board)}")
         return folder
 
     def note_training(self, result) -> None:

@@ -88,6 +88,28 @@ def test_a_card_says_in_which_part_a_regenerated_dataset_differs(tiny_dataset):
     assert engine.card_differences({k: v for k, v in card.items() if k != "parts_sha256"}, other) is None
 
 
+def test_a_regenerated_dataset_unlike_the_card_is_named_and_gets_its_own_card(tiny_board, tmp_path):
+    board, cache, _ = tiny_board
+    board = shutil.copytree(board, tmp_path / "board")
+    card_path = board / "datasets/iss-tiny-1.0.0.json"
+    card = json.loads(card_path.read_text())
+    card["files_sha256"] = "0" * 64                                       # as if rendered on another CPU
+    card["parts_sha256"]["clean/train"] = "0" * 64
+    card_path.write_text(json.dumps(card))
+    (board / "records/iss-tiny-1.0.0/nominal/test/recovery/gk-tikhonov.json").unlink()
+    shutil.copytree(cache / "data" / ".cache", tmp_path / "new-cache" / "data" / ".cache")
+    lines: list[str] = []
+    run_study(get_study("tiny"), _sitting(board, tmp_path / "new-cache", lines))
+    warning = next(line for line in lines if "warning" in line)
+    assert "differs from the board's card in clean/train " in warning
+    made = engine.dataset_card(tmp_path / "new-cache" / "data" / "iss-tiny-1.0.0")
+    own = board / f"datasets/iss-tiny-1.0.0-{made['files_sha256'][:12]}.json"
+    assert json.loads(own.read_text()) == made and own.relative_to(board).as_posix() in warning
+    assert json.loads(card_path.read_text()) == card                      # the card of the records before: kept
+    record = json.loads((board / "records/iss-tiny-1.0.0/nominal/test/recovery/gk-tikhonov.json").read_text())
+    assert record["dataset"]["files_sha256"] == made["files_sha256"]      # the record names the bytes it used
+
+
 def test_until_starts_no_stage_it_cannot_finish(tmp_path, capsys):
     code = main(["study", "run", "tiny", "--board", str(tmp_path / "board"), "--cache", str(tmp_path / "cache"),
                  "--until", "1s", "--no-progress"])

@@ -691,13 +691,13 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
             sitting.echo(f"[{i}/{len(todo)}] {stage.kind}: {stage.what} (~{duration(expected)}; "
                          f"~{duration(left)} left)")
             t0 = time.perf_counter()
+            sitting.reused, sitting.regenerated = False, {}
             try:
                 if stage.key in sources:
                     _copy_outputs(stage, sources[stage.key], sitting.board)
                     facts = {"copied_from": str(sources[stage.key])}
                     sitting.echo(f"    copied from {sources[stage.key]}")
                 else:
-                    sitting.reused, sitting.regenerated = False, {}
                     facts = stage.run(sitting)
                     if sitting.reused:
                         facts = {**(facts if isinstance(facts, dict) else {}), "from_cache": True}
@@ -707,7 +707,7 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 _say_what_to_keep(study, sitting)
                 raise
             seconds = time.perf_counter() - t0
-            regenerated = {} if stage.kind == "dataset" or stage.key in sources else dict(sitting.regenerated)
+            regenerated = {} if stage.kind == "dataset" else dict(sitting.regenerated)
             if regenerated:          # a dataset this machine's cache lacked: the sitting's time, not the stage's
                 seconds -= sum(regenerated.values())
                 facts = {**(facts if isinstance(facts, dict) else {}),

@@ -127,21 +127,29 @@ def leaky_frame(frame: pd.DataFrame, tables: dict, leaky_records: list[dict], le
     return pd.DataFrame(rows)
 
 
-def lookup_crossing(frame: pd.DataFrame, method: str = "resnet18-svd", recovery: str = "none") -> str:
-    """Where learning passes the template lookup, as a sentence: the smallest training-set
-    size at which ``method`` on ``recovery`` is measurably below ``nearest-train`` on the
-    same images (paired, ``vs_nearest_verdict``), or that it is not at any size of the curve."""
+def lookup_comparison(frame: pd.DataFrame, method: str = "resnet18-svd", recovery: str = "none") -> str:
+    """Where learning passes the template lookup, as a sentence: at which training-set
+    sizes ``method`` on ``recovery`` is measurably below ``nearest-train`` on the same images
+    (paired, ``vs_nearest_verdict`` "helps"), at which measurably above it, and at which
+    neither; the curve need not be monotone, so each size says its own verdict."""
     part = frame[(frame.method == method) & (frame.recovery == recovery)].sort_values("train_images")
-    if "vs_nearest_verdict" not in part or part.vs_nearest_verdict.isna().all():
+    if "vs_nearest_verdict" in part:
+        part = part[part.vs_nearest_verdict.notna()]
+    if "vs_nearest_verdict" not in part or not len(part):
         return f"{method} on {recovery} has no nearest-train point at the same size to be compared with."
     sizes = ", ".join(f"{r.train_images:,}: {r.vs_nearest_difference:+.3f} [{r.vs_nearest_low:+.3f}, "
-                      f"{r.vs_nearest_high:+.3f}]" for r in part.itertuples() if not pd.isna(r.vs_nearest_difference))
-    passed = part[part.vs_nearest_verdict == "helps"]
-    if len(passed):
-        return (f"{method} on {recovery} passes nearest-train measurably from {passed.train_images.min():,} training "
-                f"images (learned - nearest-train, rad, by size: {sizes}).")
-    return (f"{method} on {recovery} does not pass nearest-train measurably at any size up to "
-            f"{part.train_images.max():,} training images (learned - nearest-train, rad, by size: {sizes}).")
+                      f"{r.vs_nearest_high:+.3f}]" for r in part.itertuples())
+    outcome = {"helps": "measurably below nearest-train (learning passes the lookup)",
+               "hurts": "measurably above nearest-train (the lookup is better)",
+               "no measurable difference": "not measurably different from nearest-train"}
+    said = []
+    for verdict, words in outcome.items():
+        at = [f"{n:,}" for n in part[part.vs_nearest_verdict == verdict].train_images]
+        if at:
+            where = "every size" if len(at) == len(part) else (
+                at[0] if len(at) == 1 else ", ".join(at[:-1]) + " and " + at[-1])
+            said.append(f"{words} at {where}" + ("" if len(at) == len(part) else " training images"))
+    return (f"{method} on {recovery} is " + "; ".join(said) + f" (learned - nearest-train, rad, by size: {sizes}).")
 
 
 def _cell(row, prefix: str) -> str:

@@ -565,9 +565,10 @@ def training_budgets(ledger: dict) -> list[str]:
 
 
 def learning_curve_section(out: Path, dataset_id: str | None) -> list[str]:
-    """REPORT.md's learning curve: where learning passes the lookup, then the curve's
-    tables (:mod:`rsobench.study.curve`, written beside the report); empty without one."""
-    from .curve import lookup_crossing
+    """REPORT.md's learning curve: where learning passes the lookup on each input with a
+    curve (``none`` first), then the curve's tables (:mod:`rsobench.study.curve`, written
+    beside the report); empty without one."""
+    from .curve import lookup_comparison
 
     found = sorted(out.glob(f"{dataset_id}-*-test-pose-learning-curve.csv")) if dataset_id else []
     if not found:
@@ -575,7 +576,10 @@ def learning_curve_section(out: Path, dataset_id: str | None) -> list[str]:
     frame = pd.read_csv(found[0])
     grouped = frame[frame.split_of == dataset_id] if "split_of" in frame else frame
     tables = found[0].with_name(found[0].name[:-len(".csv")] + ".md").read_text()
-    return ["## The learning curve (rsobench protocol)", "", lookup_crossing(grouped), "",
+    sizes = grouped[grouped.method == "resnet18-svd"].groupby("recovery").train_images.nunique()
+    curves = sorted((r for r, n in sizes.items() if n > 1), key=lambda r: (r != "none", r))
+    sentences = [lookup_comparison(grouped, recovery=r) for r in curves or ["none"]]
+    return ["## The learning curve (rsobench protocol)", "", " ".join(sentences), "",
             tables.replace("### ", "#### "), ""]
 
 

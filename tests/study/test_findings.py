@@ -167,3 +167,24 @@ def test_the_pose_models_state_equals_a_direct_computation():
            "so claims 3, 4 and 5 are judged under this protocol." in lines
     assert f"- **rsobench**: {clean_minus_none(protocols['rsobench'])} (hurts): {NO_POWER}, so claims 3, 4 and 5 " \
            "are not testable under this protocol." in lines
+
+
+def test_the_lookup_sentence_gives_each_size_its_own_verdict_on_a_curve_that_is_not_monotone():
+    """Learning ahead at the smallest size only, behind at the largest, tied between: the
+    sentence must not read "passes from 800" (the old wording implied every larger size)."""
+    from rsobench.study.curve import lookup_comparison
+
+    rows = [(800, -0.2, -0.25, -0.15, "helps"), (2000, 0.01, -0.03, 0.05, "no measurable difference"),
+            (5000, 0.4, 0.3, 0.5, "hurts")]
+    frame = pd.DataFrame([{"method": "resnet18-svd", "recovery": "unet", "train_images": n,
+                           "vs_nearest_difference": d, "vs_nearest_low": lo, "vs_nearest_high": hi,
+                           "vs_nearest_verdict": v} for n, d, lo, hi, v in rows]
+                         + [{"method": "nearest-train", "recovery": "unet", "train_images": 800}])
+    sentence = lookup_comparison(frame, recovery="unet")
+    assert "below nearest-train (learning passes the lookup) at 800 training images" in sentence
+    assert "above nearest-train (the lookup is better) at 5,000 training images" in sentence
+    assert "not measurably different from nearest-train at 2,000 training images" in sentence
+    assert "5,000: +0.400 [+0.300, +0.500]" in sentence and "from 800" not in sentence
+    everywhere = lookup_comparison(frame.assign(vs_nearest_verdict="helps"), recovery="unet")
+    assert "learning passes the lookup) at every size (" in everywhere
+    assert "no nearest-train point" in lookup_comparison(frame, recovery="none")

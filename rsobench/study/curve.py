@@ -142,14 +142,15 @@ def lookup_comparison(frame: pd.DataFrame, method: str = "resnet18-svd", recover
     outcome = {"helps": "measurably below nearest-train (learning passes the lookup)",
                "hurts": "measurably above nearest-train (the lookup is better)",
                "no measurable difference": "not measurably different from nearest-train"}
-    said = []
+    said = []   # (the group's smallest size, its clause), told in the order of size
     for verdict, words in outcome.items():
-        at = [f"{n:,}" for n in part[part.vs_nearest_verdict == verdict].train_images]
+        sizes_at = part[part.vs_nearest_verdict == verdict].train_images.tolist()
+        at = [f"{n:,}" for n in sizes_at]
         if at:
             where = "every size" if len(at) == len(part) else (
                 at[0] if len(at) == 1 else ", ".join(at[:-1]) + " and " + at[-1])
-            said.append(f"{words} at {where}" + ("" if len(at) == len(part) else " training images"))
-    return (f"{method} on {recovery} is " + "; ".join(said) + f" (learned - nearest-train, rad, by size: {sizes}).")
+            said.append((sizes_at[0], f"{words} at {where}" + ("" if len(at) == len(part) else " training images")))
+    return (f"{method} on {recovery} is " + "; ".join(clause for _, clause in sorted(said)) + f" (learned - nearest-train, rad, by size: {sizes}).")
 
 
 def _cell(row, prefix: str) -> str:

@@ -185,6 +185,7 @@ def test_the_lookup_sentence_gives_each_size_its_own_verdict_on_a_curve_that_is_
     assert "above nearest-train (the lookup is better) at 5,000 training images" in sentence
     assert "not measurably different from nearest-train at 2,000 training images" in sentence
     assert "5,000: +0.400 [+0.300, +0.500]" in sentence and "from 800" not in sentence
+    assert sentence.index("at 800") < sentence.index("at 2,000") < sentence.index("at 5,000")   # told by size
     everywhere = lookup_comparison(frame.assign(vs_nearest_verdict="helps"), recovery="unet")
     assert "learning passes the lookup) at every size (" in everywhere
     assert "no nearest-train point" in lookup_comparison(frame, recovery="none")

@@ -150,7 +150,8 @@ def lookup_comparison(frame: pd.DataFrame, method: str = "resnet18-svd", recover
             where = "every size" if len(at) == len(part) else (
                 at[0] if len(at) == 1 else ", ".join(at[:-1]) + " and " + at[-1])
             said.append((sizes_at[0], f"{words} at {where}" + ("" if len(at) == len(part) else " training images")))
-    return (f"{method} on {recovery} is " + "; ".join(clause for _, clause in sorted(said)) + f" (learned - nearest-train, rad, by size: {sizes}).")
+    clauses = "; ".join(clause for _, clause in sorted(said))
+    return f"{method} on {recovery} is {clauses} (learned - nearest-train, rad, by size: {sizes})."
 
 
 def _cell(row, prefix: str) -> str:

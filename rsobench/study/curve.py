@@ -127,6 +127,12 @@ def leaky_frame(frame: pd.DataFrame, tables: dict, leaky_records: list[dict], le
     return pd.DataFrame(rows)
 
 
+def listed(words) -> str:
+    """``a``, ``a and b``, ``a, b and c``: words as a sentence lists them."""
+    words = [str(w) for w in words]
+    return ", ".join(words[:-1]) + " and " + words[-1] if len(words) > 1 else "".join(words)
+
+
 def lookup_comparison(frame: pd.DataFrame, method: str = "resnet18-svd", recovery: str = "none") -> str:
     """Where learning passes the template lookup, as a sentence: at which training-set
     sizes ``method`` on ``recovery`` is measurably below ``nearest-train`` on the same images
@@ -144,12 +150,10 @@ def lookup_comparison(frame: pd.DataFrame, method: str = "resnet18-svd", recover
                "no measurable difference": "not measurably different from nearest-train"}
     said = []   # (the group's smallest size, its clause), told in the order of size
     for verdict, words in outcome.items():
-        sizes_at = part[part.vs_nearest_verdict == verdict].train_images.tolist()
-        at = [f"{n:,}" for n in sizes_at]
+        at = part[part.vs_nearest_verdict == verdict].train_images.tolist()
         if at:
-            where = "every size" if len(at) == len(part) else (
-                at[0] if len(at) == 1 else ", ".join(at[:-1]) + " and " + at[-1])
-            said.append((sizes_at[0], f"{words} at {where}" + ("" if len(at) == len(part) else " training images")))
+            where = "every size" if len(at) == len(part) else f"{listed(f'{n:,}' for n in at)} training images"
+            said.append((at[0], f"{words} at {where}"))
     clauses = "; ".join(clause for _, clause in sorted(said))
     return f"{method} on {recovery} is {clauses} (learned - nearest-train, rad, by size: {sizes})."
 

@@ -44,6 +44,7 @@ from ..bench.compare import (PairedDifference, error_matrix, paired_difference, 
                              unpaired_difference)
 from ..bench.leaderboard import is_oracle, latest_records, pose_groups
 from ..bench.metrics import PAPER_PEAK
+from .curve import listed
 from .engine import sittings_markdown
 from .protocols import PROTOCOLS
 
@@ -444,11 +445,6 @@ def model_state(data: ProtocolData) -> dict[str, dict]:
     return state
 
 
-def _numbers(numbers) -> str:
-    numbers = [str(n) for n in numbers]
-    return ", ".join(numbers[:-1]) + " and " + numbers[-1] if len(numbers) > 1 else "".join(numbers)
-
-
 def model_state_markdown(protocols: dict) -> list[str]:
     """Whether the pose models are trained well enough for the pose claims to mean
     anything: the recipe on ``none`` and clean against ``nearest-train`` and chance, and
@@ -462,7 +458,7 @@ def model_state_markdown(protocols: dict) -> list[str]:
                 versus = f"{_interval(versus)} rad ({word})"
             body.append([p, NAMES[variant], _pose_text(data.pose_row(variant)),
                          "-" if state["nearest"] is None else f"{state['nearest']:.3f} rad", versus or "-"])
-    claims = _numbers(RECOVERY_HELPS_POSE)
+    claims = listed(RECOVERY_HELPS_POSE)
     lines = _table(["Protocol", "Input", f"{RECIPE} (mean ± seed std)", "nearest-train",
                     f"{RECIPE} - nearest-train (paired)"], body)
     measured = [f"{p} {_pooled_errors(d.pose_row('none', 'random')).mean():.3f}" for p, d in protocols.items()
@@ -604,7 +600,7 @@ def write_findings(results: str | Path, out: str | Path, datasets: dict, ledger:
               f"Pose rows are `{RECIPE}` (the CPU recipe), seeds pooled; intervals are 95% bootstrap intervals of "
               "paired differences on the same test images (unpaired between protocols, whose test images differ). "
               "A verdict follows its rule in `rsobench/study/findings.py`.", "",
-              f"Claims {_numbers(RECOVERY_HELPS_POSE)} say that a recovery lowers the pose error. Under a protocol "
+              f"Claims {listed(RECOVERY_HELPS_POSE)} say that a recovery lowers the pose error. Under a protocol "
               f"where the clean renders do not measurably help the same model (clean - none of `{RECIPE}`, paired, "
               "seeds pooled, not below 0) no recovery can show that it helps, so such a claim is not judged there: "
               "it is *not testable* under that protocol, and its figures give clean - none beside its own. "

@@ -202,6 +202,13 @@ def _seed(record: dict):
     return (record.get("checkpoint") or {}).get("settings", {}).get("seed")
 
 
+def by_seed(records: list[dict]) -> list[dict]:
+    """A row's records in the order of their training seeds (a control, which has none,
+    last): the order of the rows of its :func:`rsobench.bench.compare.error_matrix`, which
+    the bootstrap's draws follow, so that every table draws one interval for one comparison."""
+    return sorted(records, key=lambda r: (_seed(r) is None, _seed(r) or 0))
+
+
 def pose_groups(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
     """Records by (row label, recovery label): a learned row's seeds together (the same
     method, settings, training data and input), each control on its own, in table order."""
@@ -214,8 +221,7 @@ def pose_groups(records: list[dict]) -> dict[tuple[str, str], list[dict]]:
         if checkpoint and checkpoint.get("input", {}).get("label") not in (None, r["recovery"]["label"]):
             key = (f"{key[0]} (trained on {checkpoint['input']['label']})", key[1])      # a transfer result
         groups.setdefault(key, []).append(r)
-    for key, group in groups.items():
-        group.sort(key=lambda r: (_seed(r) is None, _seed(r) or 0))
+    groups = {key: by_seed(group) for key, group in groups.items()}
     order = sorted(groups, key=lambda k: (_order(groups[k][0]["method"]["label"], POSE_ORDER),
                                           is_oracle(groups[k][0]), _order(k[1], RECOVERY_ORDER), k[0]))
     return {k: groups[k] for k in order}

@@ -25,7 +25,7 @@ import pandas as pd
 from ..methods.registry import baseline_params
 from ..files import atomic_write
 from ..bench.compare import error_matrix, paired_difference, shared_images, unpaired_difference
-from ..bench.leaderboard import NOT_VARIANT, latest_records
+from ..bench.leaderboard import NOT_VARIANT, by_seed, latest_records
 
 CURVE_METHODS = ("resnet18-svd", "resnet50-svd", "nearest-train")
 
@@ -61,6 +61,7 @@ def curve_points(records: list[dict], samples: dict) -> tuple[pd.DataFrame, dict
             continue
         key = (record["method"]["name"], record["recovery"]["label"], training_images(record))
         groups.setdefault(key, []).append(record)
+    groups = {key: by_seed(group) for key, group in groups.items()}
     rows = []
     for (method, recovery, n), group in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1], kv[0][2] or 0)):
         means = np.array([r["metrics"]["angular_error"]["mean"] for r in group])

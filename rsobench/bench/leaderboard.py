@@ -202,11 +202,12 @@ def _seed(record: dict):
     return (record.get("checkpoint") or {}).get("settings", {}).get("seed")
 
 
-def by_seed(records: list[dict]) -> list[dict]:
-    """A row's records in the order of their training seeds (a control, which has none,
-    last): the order of the rows of its :func:`rsobench.bench.compare.error_matrix`, which
-    the bootstrap's draws follow, so that every table draws one interval for one comparison."""
-    return sorted(records, key=lambda r: (_seed(r) is None, _seed(r) or 0))
+def by_seed(items: list, record=lambda item: item) -> list:
+    """Records (or items holding one: ``record`` gets it) in the order of their training
+    seeds (a control, which has none, last): the order of the rows of a row's
+    :func:`rsobench.bench.compare.error_matrix`, which the bootstrap's draws follow, so that
+    every table draws one interval for one comparison."""
+    return sorted(items, key=lambda item: (_seed(record(item)) is None, _seed(record(item)) or 0))
 
 
 def pose_groups(records: list[dict]) -> dict[tuple[str, str], list[dict]]:

@@ -33,7 +33,7 @@ import pandas as pd
 
 from ..figures import new_figure, save_figure
 from ..bench.compare import error_matrix, paired_difference, shared_images
-from ..bench.leaderboard import RECOVERY_ORDER, _order, _write_md_csv, board_records, is_oracle, row_label
+from ..bench.leaderboard import RECOVERY_ORDER, _order, _write_md_csv, board_records, by_seed, is_oracle, row_label
 
 IN_DOMAIN = "in domain"
 RECOVERY_CELLS = (("mse_footprint", "MSE fp", "{:.3e}"), ("ssim_footprint", "SSIM fp", "{:.4f}"))
@@ -216,7 +216,7 @@ def transfer_paired_frame(items: list[tuple[Path, dict]], frame: pd.DataFrame) -
     """
     sources = _sources([r for _, r in items])
     samples: dict[tuple[str, str, str], list[pd.DataFrame]] = {}
-    for path, r in items:
+    for path, r in by_seed(items, record=lambda item: item[1]):
         row = _row(r, sources)
         if row is not None:
             samples.setdefault((r["task"], row, column_of(r)), []).append(

@@ -594,11 +594,17 @@ def plan_text(study: Study, sitting: Sitting, statuses: list[Status]) -> str:
 def rebuild_tables(study: Study, sitting: Sitting) -> StudyResult:
     """Rebuild the study's table and report stages from the records in its board, running
     nothing else: after an upgrade changed what the tables show, or to see a study's tables
-    before it finishes (rows whose records are missing are left out). Needs no cache."""
+    before it finishes (rows whose records are missing are left out). A stage none of whose
+    inputs is in the board (a table committed without its records) is kept as it is, not
+    written over with an empty one. Needs no cache."""
     start = time.perf_counter()
     result = StudyResult()
     ledger = Ledger(sitting.board, study.name)
     for stage in (s for s in study.stages(sitting) if s.inputs):
+        if not any((sitting.board / relative).is_file() for relative in stage.inputs):
+            sitting.echo(f"{stage.kind}: {stage.what}: not rebuilt, its outputs left as they are (none of its "
+                         f"{len(stage.inputs)} inputs is in {sitting.board})")
+            continue
         sitting.echo(f"{stage.kind}: {stage.what}")
         t0 = time.perf_counter()
         stage.run(sitting)

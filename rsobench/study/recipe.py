@@ -212,14 +212,17 @@ def recipe_runs(board: Path, spec, rows: list[str], seeds: tuple[int, ...]) -> p
 
 def write_recipe_table(board: Path, spec, rows: list[str], seeds: tuple[int, ...], nearest: str) -> str:
     """``<board>/<dataset_id>-<condition>-test-pose-recipe.{md,csv}`` from the board's
-    records (``nearest``: the board path of ``nearest-train``'s record on the same input)."""
+    records (``nearest``: the board path of ``nearest-train``'s record on the same input; its
+    line is left out while that record is not in the board)."""
     from ..learn.train import train_settings
 
     condition = first_condition(spec)
     runs = recipe_runs(board, spec, rows, seeds)
-    error = load_record(board / nearest)["metrics"]["angular_error"]
-    reference = {"row": "nearest-train", "varies": "template matching (no learning)", "settings": "-",
-                 "mean": error["mean"], "median": error["median"], "acc_30deg": error["acc_30deg"]}
+    reference = None
+    if (board / nearest).is_file():
+        error = load_record(board / nearest)["metrics"]["angular_error"]
+        reference = {"row": "nearest-train", "varies": "template matching (no learning)", "settings": "-",
+                     "mean": error["mean"], "median": error["median"], "acc_30deg": error["acc_30deg"]}
     table = recipe_table(runs, reference, paired_to_reference(runs))
     stem = board / f"{spec.dataset_id}-{condition}-test-pose-recipe"
     preset = {k: v for k, v in asdict(train_settings(METHOD)).items() if k not in ("preset", "seed", "weights_file")}

@@ -328,3 +328,26 @@ def test_tables_rebuilds_the_tables_from_the_records_alone_and_runs_nothing_else
     assert [k for k in before if k.startswith("records/") and after[k] != before[k]] == []
     assert not (tmp_path / "no-cache").exists()                                      # no cache was needed
     assert all(s.done for s in plan(get_study("tiny"), _sitting(board, tmp_path / "no-cache")))
+
+
+def test_tables_leaves_a_table_whose_records_are_not_in_the_board_as_it_is(tmp_path, monkeypatch, capsys):
+    """A table committed without its records (made before the engine) is not written over
+    with an empty one by ``study tables``; a table with its records is rebuilt."""
+    def table(name: str, inputs: tuple[str, ...]) -> Stage:
+        def run(sitting):
+            rows = [p for p in inputs if (sitting.board / p).is_file()]
+            (sitting.board / f"{name}.md").write_text(f"{len(rows)} rows")
+
+        return Stage(f"table/{name}", "table", f"table {name}", (f"{name}.md",), run, inputs=inputs)
+
+    study = Study("toy", "two tables", "unused", (0,),
+                  lambda sitting: [table("kept", ("records/a.json",)), table("rebuilt", ("records/b.json",))])
+    monkeypatch.setitem(STUDIES, "toy", study)
+    (tmp_path / "records").mkdir()
+    (tmp_path / "records" / "b.json").write_text("{}")
+    (tmp_path / "kept.md").write_text("the committed table")
+    assert main(["study", "tables", "toy", "--board", str(tmp_path), "--cache", str(tmp_path / "cache")]) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "kept.md").read_text() == "the committed table"
+    assert "table kept: not rebuilt, its outputs left as they are (none of its 1 inputs is in" in out
+    assert (tmp_path / "rebuilt.md").read_text() == "1 rows" and "1 table and report stages rebuilt" in out

@@ -140,9 +140,8 @@ def lookup_comparison(frame: pd.DataFrame, method: str = "resnet18-svd", recover
     (paired, ``vs_nearest_verdict`` "helps"), at which measurably above it, and at which
     neither; the curve need not be monotone, so each size says its own verdict."""
     part = frame[(frame.method == method) & (frame.recovery == recovery)].sort_values("train_images")
-    if "vs_nearest_verdict" in part:
-        part = part[part.vs_nearest_verdict.notna()]
-    if "vs_nearest_verdict" not in part or not len(part):
+    part = part[part.vs_nearest_verdict.notna()] if "vs_nearest_verdict" in part else part.iloc[:0]
+    if not len(part):
         return f"{method} on {recovery} has no nearest-train point at the same size to be compared with."
     sizes = ", ".join(f"{r.train_images:,}: {r.vs_nearest_difference:+.3f} [{r.vs_nearest_low:+.3f}, "
                       f"{r.vs_nearest_high:+.3f}]" for r in part.itertuples())

@@ -98,6 +98,30 @@ def paired_difference(variant: np.ndarray, reference: np.ndarray, replicates: in
                             variant.shape[0], reference.shape[0])
 
 
+def paired_contrast(rows: list[np.ndarray], coefficients: tuple[float, ...], replicates: int = REPLICATES,
+                    confidence: float = CONFIDENCE, seed: int = SEED) -> PairedDifference:
+    """``sum_k c_k mean(row_k)`` over the same images, with :func:`paired_difference`'s
+    two-level bootstrap (one draw of the images for every row, each row's seeds on their
+    own): a difference of paired differences, e.g. how a headroom ``clean - none`` changed
+    between two datasets of the same test rotations (coefficients ``(1, -1, -1, 1)``).
+    ``seeds_variant`` and ``seeds_reference`` count the seeds of the first and last rows."""
+    rows = [np.atleast_2d(np.asarray(r, dtype=np.float64)) for r in rows]
+    n = rows[0].shape[1]
+    if len(rows) != len(coefficients) or any(r.shape[1] != n for r in rows) or not n:
+        raise ValueError(f"one coefficient a row and rows of errors on the same images, got "
+                         f"{[r.shape for r in rows]} and {coefficients}")
+    rng = np.random.default_rng(seed)
+    weights = rng.multinomial(n, np.full(n, 1 / n), size=replicates) / n
+    stats = np.zeros(replicates)
+    for row, c in zip(rows, coefficients, strict=True):
+        pick = rng.integers(0, row.shape[0], size=(replicates, row.shape[0]))
+        stats += c * np.take_along_axis(weights @ row.T, pick, axis=1).mean(axis=1)
+    alpha = (1 - confidence) / 2
+    low, high = np.quantile(stats, [alpha, 1 - alpha])
+    point = sum(c * r.mean() for r, c in zip(rows, coefficients, strict=True))
+    return PairedDifference(float(point), float(low), float(high), n, rows[0].shape[0], rows[-1].shape[0])
+
+
 def median_difference(variant: np.ndarray, reference: np.ndarray, replicates: int = 2000,
                       confidence: float = CONFIDENCE, seed: int = SEED) -> PairedDifference:
     """``median(variant) - median(reference)`` of the errors pooled over seeds and images,

@@ -121,6 +121,10 @@ def datasheet(manifest: dict) -> str:
     regen = f"rsobench generate --spec {m['name']}"
     use_denoising = model.get("render", {}).get("use_denoising")
     denoise = ", no denoising" if use_denoising is False else ""
+    sampling = (f"adaptive sampling (Cycles' noise threshold {render['adaptive_threshold']:g}, from "
+                f"{render.get('adaptive_min_samples', 0) or 'automatic'} to {render['samples']} samples per pixel, "
+                "spent where the render noise is)" if render.get("adaptive_threshold") else
+                f"{render['samples']} samples per pixel")
     if splits["method"] == "grouped":
         split_text = (
             f"The split is **grouped**: every rotation group (samples with the same rotation) lies in one split, "
@@ -198,8 +202,8 @@ def datasheet(manifest: dict) -> str:
         f"{tele['pixel_size_um']:g} um pixels binned {tele['binning']}x; pinhole model, fx = fy = "
         f"{cam['fx']:.1f} px, {cam['pixel_scale_arcsec']:.3f} arcsec/px, {cam['metres_per_pixel_at_range']:.3f} "
         "m/px at the object's range.",
-        f"- **Rendering**: Blender Cycles (bpy {m.get('versions', {}).get('bpy', '?')}), {render['samples']} "
-        f"samples per pixel, fixed seed {render['seed']}, exposure {render['exposure']:g} (a white Lambertian "
+        f"- **Rendering**: Blender Cycles (bpy {m.get('versions', {}).get('bpy', '?')}), {sampling}, "
+        f"fixed seed {render['seed']}, exposure {render['exposure']:g} (a white Lambertian "
         f"plate facing the sun reads it){denoise}; renders are bit-identical across runs."
         + (" Each distinct rotation is rendered once (`render.duplicates = \"once\"`): samples that share a "
            "rotation share one clean file, and each is degraded with its own noise."

@@ -160,6 +160,12 @@ class RenderSpec:
     duplicates) get their clean image: ``"each"`` renders every sample (copies then differ
     by Monte Carlo noise alone), ``"once"`` renders each distinct rotation once and gives
     its other samples the same file; each sample is still degraded with its own noise.
+
+    Sampling: ``samples`` per pixel, all of them when ``adaptive_threshold`` is 0 (fixed
+    sampling); with a threshold above 0, Cycles' adaptive sampling gives each pixel at least
+    ``adaptive_min_samples`` and stops it once its estimated noise is below the threshold,
+    ``samples`` being the most any pixel gets (the samples go to the sun glints, where the
+    render noise is: ``benchmarks/bench_render_noise.py`` measures what a setting leaves).
     """
 
     samples: int = 64
@@ -167,6 +173,8 @@ class RenderSpec:
     exposure: float = 0.5
     resolution: tuple[int, int] | None = None
     duplicates: str = "each"
+    adaptive_threshold: float = 0.0
+    adaptive_min_samples: int = 0
 
     def validate(self, telescope: TelescopeSpec) -> None:
         require(1 <= self.samples <= 65536, "render.samples", self.samples,
@@ -174,6 +182,14 @@ class RenderSpec:
         require(0 <= self.seed < 2**31, "render.seed", self.seed, "an integer from 0 to 2**31-1")
         require(0 < self.exposure <= 100, "render.exposure", self.exposure,
                "a number above 0 and at most 100 (1.0 = sensor full scale)")
+        require(0 <= self.adaptive_threshold < 1, "render.adaptive_threshold", self.adaptive_threshold,
+               "a number from 0 (fixed sampling: every pixel gets render.samples) to below 1 (Cycles' noise "
+               "threshold, e.g. 0.01)")
+        require(0 <= self.adaptive_min_samples <= self.samples, "render.adaptive_min_samples",
+               self.adaptive_min_samples, f"an integer from 0 (Cycles' automatic choice) to render.samples "
+               f"({self.samples})")
+        require(self.adaptive_min_samples == 0 or self.adaptive_threshold > 0, "render.adaptive_min_samples",
+               self.adaptive_min_samples, "0 unless render.adaptive_threshold is above 0 (adaptive sampling on)")
         require(self.duplicates in DUPLICATE_POLICIES, "render.duplicates", self.duplicates,
                f"one of {', '.join(map(repr, DUPLICATE_POLICIES))} (render every sample, or each distinct "
                "rotation once)")
@@ -324,6 +340,9 @@ class DatasetSpec:
             data.pop("stars")
         else:
             data["stars"] = _plain(dataclasses.asdict(self.star_field(condition)))
+            for key, default in _ADDED_STAR_FIELDS.items():
+                if data["stars"][key] == default:
+                    del data["stars"][key]
         return data
 
     def condition(self, name: str) -> ConditionSpec:
@@ -381,7 +400,8 @@ _CONDITION_KEYS = ("psf_file", "epsf_oversampling", "epsf_max_iters", "kernel_px
 # Fields added after spec schema 1, with their defaults (left out of the hash at the default).
 _ADDED_CONDITION_FIELDS = {"psf_fwhm_arcsec": None, "source": ""}
 _ADDED_SENSOR_FIELDS = {"signal_scale": 1.0}
-_ADDED_RENDER_FIELDS = {"duplicates": "each"}
+_ADDED_STAR_FIELDS = {"psf_model": "screens"}
+_ADDED_RENDER_FIELDS = {"duplicates": "each", "adaptive_threshold": 0.0, "adaptive_min_samples": 0}
 
 
 def load_spec(path: str | Path) -> DatasetSpec:

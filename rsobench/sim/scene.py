@@ -69,7 +69,8 @@ User models (``model`` = path to a .blend, .glb, .gltf or .obj file)
 
 Render settings (from the measurements in DESIGN.md)
     Cycles on the CPU, rendered directly at the target resolution, BOX pixel filter of
-    width 1 px, adaptive sampling off, every denoiser off, fixed ``cycles.seed`` (not
+    width 1 px, adaptive sampling as the config asks (off by default; with a threshold,
+    each pixel gets from ``adaptive_min_samples`` to ``samples``), every denoiser off, fixed ``cycles.seed`` (not
     animated), persistent data on, fixed thread count when ``threads > 0``, light paths of
     at most 4 bounces (diffuse 2, glossy 2, transmission 0, volume 0, transparent 2),
     caustics off, no sample clamping (clamping at Blender's default of 10 would cut
@@ -183,13 +184,18 @@ class SceneConfig:
     sun_direction_cam : tuple[float, float, float]
         Unit vector from the object toward the sun, OpenCV camera frame (normalised here).
     samples : int
-        Cycles samples per pixel.
+        Cycles samples per pixel (the most a pixel gets when adaptive sampling is on).
     seed : int
         ``cycles.seed``.
     exposure : float
         Value that a white Lambertian plate facing the sun, seen face-on, reads.
     threads : int
         Cycles threads; 0 = all cores.
+    adaptive_threshold : float
+        Cycles' adaptive-sampling noise threshold; 0 = fixed sampling (every pixel gets
+        ``samples``).
+    adaptive_min_samples : int
+        The fewest samples a pixel gets under adaptive sampling (0: Cycles' automatic choice).
     """
 
     model: str
@@ -203,6 +209,8 @@ class SceneConfig:
     seed: int
     exposure: float
     threads: int = 0
+    adaptive_threshold: float = 0.0
+    adaptive_min_samples: int = 0
 
     def __post_init__(self) -> None:
         def bad(name: str, allowed: str) -> SpecError:
@@ -235,13 +243,19 @@ class SceneConfig:
             if not (math.isfinite(float(v)) and float(v) > 0):
                 raise bad(name, "a positive finite number")
             object.__setattr__(self, name, float(v))
-        for name, lo in (("samples", 1), ("seed", 0), ("threads", 0)):
+        for name, lo in (("samples", 1), ("seed", 0), ("threads", 0), ("adaptive_min_samples", 0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < lo:
                 raise bad(name, f"an integer >= {lo}")
             object.__setattr__(self, name, int(v))
         if self.seed > 2**31 - 1:
             raise bad("seed", "an integer in [0, 2**31 - 1]")
+        t = self.adaptive_threshold
+        if isinstance(t, bool) or not isinstance(t, (int, float, np.floating, np.integer)) or not 0 <= t < 1:
+            raise bad("adaptive_threshold", "a number from 0 (fixed sampling) to below 1")
+        object.__setattr__(self, "adaptive_threshold", float(t))
+        if self.adaptive_min_samples > self.samples:
+            raise bad("adaptive_min_samples", f"an integer from 0 to samples ({self.samples})")
 
 
 def intrinsics(config: SceneConfig) -> np.ndarray:
@@ -467,7 +481,9 @@ class SceneRenderer:
         c = scene.cycles
         c.device = "CPU"
         c.samples = cfg.samples
-        c.use_adaptive_sampling = False
+        c.use_adaptive_sampling = cfg.adaptive_threshold > 0
+        c.adaptive_threshold = cfg.adaptive_threshold
+        c.adaptive_min_samples = cfg.adaptive_min_samples
         c.use_denoising = False
         c.use_preview_denoising = False
         for vl in scene.view_layers:
@@ -658,6 +674,9 @@ class SceneRenderer:
                 "exposure": cfg.exposure,
                 "bvh_keeper": {"scale": _KEEPER_SCALE, "location_m": list(_KEEPER_LOCATION),
                                "visibility": "shadow rays only"},
+                # only when on: the manifests of fixed-sampling datasets stay as they were
+                **({"adaptive_threshold": c.adaptive_threshold, "adaptive_min_samples": c.adaptive_min_samples}
+                   if c.use_adaptive_sampling else {}),
             },
         }
 

@@ -29,6 +29,8 @@ References
 .. [JG1994] Johansson, E. M. & Gavel, D. T. 1994, "Simulation of stellar speckle imaging",
    Proc. SPIE 2200, 372.
 .. [T2002] Tokovinin, A. 2002, "From Differential Image Motion to Seeing", PASP 114, 1156.
+.. [F1966] Fried, D. L. 1966, "Optical Resolution Through a Randomly Inhomogeneous Medium
+   for Very Long and Very Short Exposures", JOSA 56, 1372.
 """
 
 from __future__ import annotations
@@ -70,6 +72,7 @@ MIN_OVERSAMPLING = 4
 MAX_FFT = 1024
 # The first element of the spawn key of the PSF bank's generators; frames use (frame_index,).
 _BANK_KEY = 0x505346  # "PSF"
+PSF_MODELS = ("screens", "long-exposure")      # StarFieldSpec.psf_model
 
 
 def _check_tuple(field: str, values: object, allowed: str, length: int | None = None,
@@ -140,6 +143,15 @@ class StarFieldSpec:
         stars above ~5.4e5 e saturate a 6e4 e full well (none do with the default range).
     seed : int
         Root seed of all randomness.
+    psf_model : str
+        How the stars' PSFs are made. ``"screens"``: each of the ``bank_size`` PSFs is the
+        mean of ``screens_per_star`` phase screens per wavelength (star-to-star variation,
+        but the finite FFT screens miss large-scale phase power, so the mean PSF comes out
+        ~2% narrower than the von Kármán theory: the shipped specs up to the ladder 1.1.0).
+        ``"long-exposure"``: every star gets the exact long-exposure PSF, the pupil's
+        autocorrelation times ``exp(-D / 2)`` of the von Kármán structure function times
+        the jitter (:func:`theoretical_optical_psf`, [F1966]_), which matches GalSim's
+        ``VonKarman`` profile; no screens, so no screen grid bounds the seeing.
     """
 
     aperture_m: float = 0.5
@@ -163,6 +175,7 @@ class StarFieldSpec:
     frame_size_px: tuple[int, int] = (512, 512)
     star_flux_e: tuple[float, float] = (2e4, 4e5)
     seed: int = 0
+    psf_model: str = "screens"
 
     @property
     def pixel_scale_arcsec(self) -> float:
@@ -207,6 +220,9 @@ class StarFieldSpec:
         low, high = _check_tuple("psf.star_flux_e", flux, "(low, high) electrons", length=2,
                                  low=0.0, unit="e-")
         require(0 < low <= high, "psf.star_flux_e", flux, "(low, high) electrons with 0 < low <= high")
+        require(self.psf_model in PSF_MODELS, "psf.psf_model", self.psf_model,
+                f"one of {', '.join(map(repr, PSF_MODELS))} (phase-screen long exposures, or the exact "
+                "long-exposure PSF)")
         _Sampling.from_spec(self)  # raises if the optics cannot be sampled affordably
 
 
@@ -387,6 +403,7 @@ class _Optics:
     screens_per_star: int
     bank_size: int
     seed: int
+    psf_model: str = "screens"
 
     @classmethod
     def from_spec(cls, spec: StarFieldSpec) -> _Optics:
@@ -394,7 +411,7 @@ class _Optics:
                    float(spec.focal_length_m), float(spec.pixel_pitch_um),
                    tuple(float(w) for w in spec.wavelengths_nm), float(spec.r0_m),
                    float(spec.outer_scale_m), float(spec.zenith_angle_deg),
-                   int(spec.screens_per_star), int(spec.bank_size), int(spec.seed))
+                   int(spec.screens_per_star), int(spec.bank_size), int(spec.seed), spec.psf_model)
 
     @property
     def pixel_scale_rad(self) -> float:
@@ -413,7 +430,8 @@ class _Sampling:
     must fit in the FFT grid (``oversampling >= D pixel / lambda_min``, no aliasing of the
     field); the field of view spans 16 Kolmogorov seeing FWHMs (at least 48 px), which
     makes r0 span >= ~15 pupil samples. Phase screens are generated on a grid at least
-    twice the pupil, so that pupil-scale separations are not wrapped by their periodicity.
+    twice the pupil, so that pupil-scale separations are not wrapped by their periodicity
+    (the ``"long-exposure"`` model has no screens: only the focal-plane FFT is bounded).
     """
 
     oversampling: int
@@ -437,7 +455,7 @@ class _Sampling:
         n_fft = fov_px * oversampling
         dxs = [w * 1e-9 / (n_fft * pixel / oversampling) for w in optics.wavelengths_nm]
         screen_ns = [scipy.fft.next_fast_len(max(n_fft, 2 * math.ceil(optics.aperture_m / dx)))
-                     for dx in dxs]
+                     if optics.psf_model == "screens" else n_fft for dx in dxs]
         largest = max(n_fft, *screen_ns)
         if largest > MAX_FFT:
             wide = fov_px > MIN_FOV_PX
@@ -509,6 +527,9 @@ def _psf_bank(optics: _Optics, progress: bool = False) -> np.ndarray:
     """
     if optics in _BANKS:
         return _BANKS[optics]
+    if optics.psf_model == "long-exposure":          # one PSF for every star: the exact mean
+        return _keep_bank(optics, _long_exposure_spectrum(optics, _Sampling.from_optics(optics))[None]
+                          .astype(np.complex64))
     from tqdm.auto import tqdm
 
     sampling = _Sampling.from_optics(optics)
@@ -533,6 +554,10 @@ def _psf_bank(optics: _Optics, progress: bool = False) -> np.ndarray:
         for b, spectrum in enumerate(tqdm(results, total=optics.bank_size, desc="PSF bank",
                                           disable=not progress)):
             bank[b] = spectrum
+    return _keep_bank(optics, bank)
+
+
+def _keep_bank(optics: _Optics, bank: np.ndarray) -> np.ndarray:
     while len(_BANKS) >= _BANKS_KEPT:
         del _BANKS[next(iter(_BANKS))]
     _BANKS[optics] = bank
@@ -615,9 +640,11 @@ def theoretical_optical_psf(spec: StarFieldSpec) -> tuple[np.ndarray, float]:
 
     The long-exposure optical transfer function is the telescope's (the pupil's
     autocorrelation) times the atmosphere's, ``exp(-D(lambda f) / 2)`` with ``D`` the von
-    Kármán structure function (:func:`von_karman_structure_function`), times the jitter's
-    Gaussian; averaged over the wavelengths. On the same grid as :func:`mean_optical_psf`,
-    which should approach it as the number of screens grows.
+    Kármán structure function (:func:`von_karman_structure_function`, [F1966]_), times the
+    jitter's Gaussian; averaged over the wavelengths. On the same grid as
+    :func:`mean_optical_psf`, which should approach it as the number of screens grows (it
+    comes out ~2% narrower: the screens miss large-scale power); the ``"long-exposure"``
+    model gives every star this PSF.
 
     Returns
     -------
@@ -627,12 +654,18 @@ def theoretical_optical_psf(spec: StarFieldSpec) -> tuple[np.ndarray, float]:
         Its sample spacing (arcsec).
     """
     spec.validate()
-    optics = _Optics.from_spec(spec)
-    sampling = _Sampling.from_optics(optics)
+    sampling = _Sampling.from_spec(spec)
+    spectrum = _long_exposure_spectrum(_Optics.from_spec(spec), sampling)
+    spectrum = spectrum * _detector_transfer(spec, sampling, pixel_response=False)
+    return _to_samples(spectrum, 1), spec.pixel_scale_arcsec / sampling.oversampling
+
+
+def _long_exposure_spectrum(optics: _Optics, sampling: _Sampling) -> np.ndarray:
+    """The spectrum (unit DC, fine grid) of the exact polychromatic long-exposure PSF of
+    the telescope and the atmosphere, without jitter or pixel ([F1966]_)."""
     n = sampling.n_fft
     index = np.fft.fftfreq(n, 1.0 / n)
     lag = np.hypot(index[:, None], index[None, :])  # pupil-plane lag, in pupil samples
-    jitter = _detector_transfer(spec, sampling, pixel_response=False)
     total = np.zeros((n, n))
     for wavelength, dx in zip(optics.wavelengths_nm, sampling.pupil_dx_m, strict=True):
         pupil = _pupil(n, dx, optics.aperture_m, optics.central_obstruction).astype(float)
@@ -640,10 +673,10 @@ def theoretical_optical_psf(spec: StarFieldSpec) -> tuple[np.ndarray, float]:
         r0 = r0_at(optics.r0_m, wavelength, optics.zenith_angle_deg)
         atmosphere = np.exp(-0.5 * von_karman_structure_function(lag * dx, r0,
                                                                  optics.outer_scale_m))
-        image = scipy.fft.fft2(telescope * atmosphere * jitter).real
+        image = scipy.fft.fft2(telescope * atmosphere).real
         total += image / image.sum()
-    return (np.fft.fftshift(total / len(optics.wavelengths_nm)),
-            spec.pixel_scale_arcsec / sampling.oversampling)
+    spectrum = scipy.fft.fft2(total)
+    return spectrum / spectrum[0, 0].real
 
 
 # ----------------------------------------------------------------------------------------
@@ -719,6 +752,8 @@ def _frame_header(spec: StarFieldSpec, index: int, sampling: _Sampling):
         ("NSTARS", int(spec.stars_per_frame), "stars in the frame"),
         ("ORIGIN", f"rsobench {__version__}", "simulated star frame"),
     ]
+    if spec.psf_model != "screens":          # the screens' frames keep their earlier header
+        cards.append(("PSFMODEL", spec.psf_model, "every star: the exact long-exposure PSF"))
     for key, value, comment in cards:
         header[key] = (value, comment)
     return header

@@ -265,6 +265,7 @@ def dataset_card(folder: Path) -> dict:
     manifest = json.loads((folder / "manifest.json").read_text())
     index = load_index(folder)
     geo, scale = manifest["geometry"], manifest["camera"]["pixel_scale_arcsec"]
+    render = manifest["spec"]["render"]
     span = float(geo["object_span_px"])
     conditions = {}
     for name, facts in manifest["conditions"].items():
@@ -279,7 +280,11 @@ def dataset_card(folder: Path) -> dict:
             "geometry": {"time_utc": geo.get("time_utc"), "range_m": geo["range_m"],
                          "elevation_deg": geo["elevation_deg"], "airmass": airmass(geo["elevation_deg"]),
                          "phase_angle_deg": geo.get("phase_angle_deg"), "object_span_px": span,
-                         "pixel_scale_arcsec": scale, "render_samples": manifest["spec"]["render"]["samples"]},
+                         "pixel_scale_arcsec": scale, "render_samples": render["samples"],
+                         # adaptive sampling: its threshold and least samples (render_samples is then the most)
+                         **({"render_adaptive_threshold": render["adaptive_threshold"],
+                             "render_adaptive_min_samples": render.get("adaptive_min_samples", 0)}
+                            if render.get("adaptive_threshold") else {})},
             "conditions": conditions}
 
 

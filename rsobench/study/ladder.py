@@ -52,7 +52,9 @@ from .recipe import recipe_stage
 from .stages import (budget_epochs, control_stage, dataset_stage, first_condition, pose_stage, record_inputs,
                      report_stage, restore_stage, split_size, unet_checkpoint, unet_score_stage, unet_train_stage)
 
-LADDER_SPECS = ("iss-ladder", "iss-ladder-low")
+# the spec files of the ladder's board (leaderboard/ladder/): its first versions, at 64 fixed
+# samples per pixel; the datasets' names (the first element of each rung) are those of every version
+LADDER_SPECS = ("iss-ladder-1.0.0", "iss-ladder-low-1.0.0")
 # (dataset name, condition): the nominal rung first (the main leaderboard's dataset)
 RUNGS = (("iss-ladder", "r0-105mm"), ("iss-ladder", "r0-50mm"), ("iss-ladder", "r0-33mm"),
          ("iss-ladder-low", "r0-105mm"), ("iss-ladder-low", "r0-50mm"))
@@ -93,17 +95,29 @@ def _json(outputs: tuple[str, ...]) -> str:
     return next(o for o in outputs if o.endswith(".json"))
 
 
-def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = POSE_SAMPLES,
-                  unet_epochs: int | None = None) -> list[Stage]:
+@dataclass
+class LadderPlan:
+    """The ladder's declared stages (without the table and the report), its rungs in ``rungs``
+    order, the rows of :data:`LOOKUP_ROWS` (name to test records) and every record the tables
+    read (``inputs``)."""
+
+    stages: list[Stage]
+    rungs: list[Rung]
+    lookup_rows: dict[str, list[str]]
+    inputs: tuple[str, ...]
+
+
+def ladder_plan(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = POSE_SAMPLES,
+                unet_epochs: int | None = None, gated: bool = True, lookup: bool = True) -> LadderPlan:
     """The ladder's stages in the order they pay off: datasets; ``nearest-train`` on none
     and clean; the headroom screen (per seed: each dataset's clean model, then each rung's
     ``none`` model); per rung, its U-Nets (trained in the rung's domain, seed 0), its
-    recovery rows and, where its headroom is measured and positive, the pose models on its
-    recovery variants; the rows of :data:`LOOKUP_ROWS` on the nominal rung; the tables and
-    the report. ``specs``: the dataset specs by name (those of ``rungs``)."""
+    recovery rows and, with ``gated``, where its headroom is measured and positive, the pose
+    models on its recovery variants; with ``lookup``, the rows of :data:`LOOKUP_ROWS` on the
+    nominal rung. ``specs``: the dataset specs by dataset name (those of ``rungs``)."""
     seeds = sitting.seeds
     table = {key: Rung(specs[key[0]].dataset_id, key[1]) for key in rungs}
-    screen, controls, recovery, gated, blocks = [], [], [], [], []
+    screen, controls, recovery, gated_stages, blocks = [], [], [], [], []
     clean_pose: dict[str, list[str]] = {}
     for seed in seeds:
         for name, spec in specs.items():
@@ -137,12 +151,12 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
             users[method].append(block[-1].key)
             rung.recovery[method] = _json(block[-1].outputs)
         recovery += block
-        if measurably_helps(headroom(sitting.board, rung.pose.get("none", []), rung.pose.get(CLEAN, []))):
+        if gated and measurably_helps(headroom(sitting.board, rung.pose.get("none", []), rung.pose.get(CLEAN, []))):
             for variant in VARIANTS:
                 params = {"checkpoint": checkpoints[variant]} if variant in UNETS else {}
                 for seed in seeds:
                     stage = pose_stage(spec, variant, params, seed, None, condition, samples=pose_samples)
-                    gated.append(stage)
+                    gated_stages.append(stage)
                     block.append(stage)
                     rung.pose.setdefault(variant, []).append(_json(stage.outputs))
                     if variant in UNETS:
@@ -153,7 +167,7 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
                    for m in UNETS] + block
     lookup_rows: dict[str, list[str]] = {"preset": table[NOMINAL].pose.get("none", []) if NOMINAL in table else []}
     learning = []
-    if NOMINAL in table:
+    if lookup and NOMINAL in table:
         spec = specs[NOMINAL[0]]
         for row, _, params, samples in LOOKUP_ROWS:
             epochs = budget_epochs(samples, split_size(spec, "train"))
@@ -162,23 +176,31 @@ def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int 
                 learning.append(stage)
                 lookup_rows.setdefault(row, []).append(
                     next(o for o in stage.outputs if "/test/" in o and o.endswith(".json")))
-    rows = screen + controls + recovery + gated + learning
-    inputs = record_inputs(rows)
+    rows = screen + controls + recovery + gated_stages + learning
     datasets = [dataset_stage(spec, needed_by=tuple(s.key for s in rows + blocks)) for spec in specs.values()]
-    ordered = [table[key] for key in rungs]
+    return LadderPlan(datasets + controls + screen + blocks + learning, [table[key] for key in rungs],
+                      lookup_rows if lookup else {}, record_inputs(rows))
+
+
+def ladder_stages(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = POSE_SAMPLES,
+                  unet_epochs: int | None = None) -> list[Stage]:
+    """The ladder's stages (:func:`ladder_plan`), then its tables and figure
+    (:func:`write_ladder_tables`) and the report."""
+    plan = ladder_plan(sitting, specs, rungs, pose_samples, unet_epochs)
     outputs = tuple(f"{STEM}-ladder.{ext}" for ext in ("md", "csv", "png"))
+    nominal = plan.rungs[rungs.index(NOMINAL)] if NOMINAL in rungs else None
 
     def tables(sitting: Sitting) -> None:
         from ..bench.leaderboard import build_leaderboard
 
         text = build_leaderboard(sitting.board / "records", sitting.board, [s.dataset_id for s in specs.values()])
-        lookup = table[NOMINAL].nearest.get("none") if NOMINAL in table else None
-        sitting.echo(text + "\n" + write_ladder_tables(sitting.board, ordered, seeds, lookup_rows, lookup))
+        lookup = nominal.nearest.get("none") if nominal else None
+        sitting.echo(text + "\n" + write_ladder_tables(sitting.board, plan.rungs, sitting.seeds, plan.lookup_rows,
+                                                        lookup))
 
     stage = Stage("table/ladder", "table", "the ladder table and figure, each rung's tables", outputs, tables,
-                  inputs=inputs)
-    return (datasets + controls + screen + blocks + learning
-            + [stage, report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")])
+                  inputs=plan.inputs)
+    return plan.stages + [stage, report_stage(plan.inputs, lambda s: f"rsobench study run {s.study.name}")]
 
 
 # ----------------------------------------------------------------------------------------
@@ -291,8 +313,11 @@ def _gap(row, variant: str) -> str:
             f"{_fmt(row[f'{variant}_gap_high'], '{:+.2f}', '+inf')}]")
 
 
-def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
-    """The ladder table, its recovery table and how to read them."""
+def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...], variants: tuple[str, ...] = VARIANTS,
+                    study: str = "ladder") -> str:
+    """The ladder table, its recovery table and how to read them; ``variants``: the recovery
+    variants whose pose models the study runs (none: the screen alone)."""
+    inputs = ("none", *variants, CLEAN)
     lines = ["# The severity ladder: when does recovery help pose?", "",
              f"The pose preset (`{POSE_METHOD}`, {POSE_SAMPLES:,} training samples) on each input, mean angular "
              f"error in rad over the test images (± the std over seeds; seeds counted), on every rung; chance "
@@ -300,10 +325,10 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
              "resampled (95% interval): recovery can help pose only where it is measurably below 0. *Gap closed* "
              "is (none - variant) / (none - clean): 1 is the clean oracle's error, 0 no recovery's. Rungs run "
              "from the most FWHMs of seeing across the object to the fewest.", "",
-             "| Rung | Range km | Elev. deg | Airmass | FWHM px (arcsec; spec) | FWHMs across | none | "
-             + " | ".join(VARIANTS) + " | clean | nearest-train (none; clean) | headroom clean - none | verdict | "
-             + " | ".join(f"gap closed: {v}" for v in VARIANTS) + " |",
-             "|---|" + "---:|" * 5 + "---:|" * (len(INPUTS) + 1) + "---|---|" + "---|" * len(VARIANTS)]
+             "| Rung | Range km | Elev. deg | Airmass | FWHM px (arcsec; spec) | FWHMs across | "
+             + " | ".join(inputs) + " | nearest-train (none; clean) | headroom clean - none | verdict |"
+             + "".join(f" gap closed: {v} |" for v in variants),
+             "|---|" + "---:|" * 5 + "---:|" * (len(inputs) + 1) + "---|---|" + "---|" * len(variants)]
     for _, row in frame.iterrows():
         headroom_text = (f"{row.headroom:+.3f} [{row.headroom_low:+.3f}, {row.headroom_high:+.3f}]"
                          if math.isfinite(row.headroom) else "pending")
@@ -311,9 +336,9 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
             f"| {row.rung} | {_fmt(row.range_km, '{:.0f}')} | {_fmt(row.elevation_deg, '{:.1f}')} | "
             f"{_fmt(row.airmass, '{:.2f}')} | {_fmt(row.fwhm_px, '{:.2f}')} ({_fmt(row.fwhm_arcsec, '{:.2f}')}\"; "
             f"{_fmt(row.fwhm_arcsec_spec, '{:.2f}')}\") | {_fmt(row.fwhms_across, '{:.1f}')} | "
-            + " | ".join(_cell(row, name) for name in INPUTS)
+            + " | ".join(_cell(row, name) for name in inputs)
             + f" | {_fmt(row.nearest_none_mean, '{:.3f}')}; {_fmt(row.nearest_clean_mean, '{:.3f}')} | "
-            f"{headroom_text} | {row.headroom_verdict} | " + " | ".join(_gap(row, v) for v in VARIANTS) + " |")
+            f"{headroom_text} | {row.headroom_verdict} |" + "".join(f" {_gap(row, v)} |" for v in variants))
     lines += ["", "## Recovery on every rung", "",
               "Footprint MSE over the test images, mean; median (mean footprint SSIM); U-Nets trained in the "
               "rung's domain (seed 0). A few saturated glints can set a row's mean: the median ranks the rows "
@@ -342,8 +367,10 @@ def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...]) -> str:
                          f"{_fmt(row[f'nearest_{name}_mean'], '{:.3f}')} | {cells[0]} | "
                          f"{_fmt(row[f'{name}_median'], '{:.3f}')} | {_fmt(row[f'nearest_{name}_median'], '{:.3f}')} | "
                          f"{cells[1]} |")
-    lines += ["", f"Seeds: {', '.join(map(str, seeds))}. Recovery variants' pose models run only on rungs whose "
-                  "headroom is measured and below 0 (`-` elsewhere). Made by `rsobench study run ladder` from the "
+    scope = ("Recovery variants' pose models run only on rungs whose headroom is measured and below 0 (`-` "
+             "elsewhere)." if variants else "This board runs the headroom screen alone (no recovery variant's pose "
+                                            "models).")
+    lines += ["", f"Seeds: {', '.join(map(str, seeds))}. {scope} Made by `rsobench study run {study}` from the "
                   "records under `records/`; `docs/studies.md`."]
     return "\n".join(lines) + "\n"
 
@@ -481,13 +508,14 @@ def learning_markdown(frame: pd.DataFrame, rung: str) -> str:
 
 
 def write_ladder_tables(board: str | Path, rungs: list[Rung], seeds: tuple[int, ...],
-                        lookup_rows: dict[str, list[str]] | None = None, lookup: str | None = None) -> str:
+                        lookup_rows: dict[str, list[str]] | None = None, lookup: str | None = None,
+                        variants: tuple[str, ...] = VARIANTS, study: str = "ladder") -> str:
     """``<board>/<STEM>-ladder.{md,csv,png}``, and with ``lookup_rows`` and ``lookup`` (see
     :func:`learning_frame`) ``<board>/<STEM>-learning.csv`` and its table in the Markdown;
-    returns the Markdown."""
+    ``variants`` and ``study`` as :func:`ladder_markdown`; returns the Markdown."""
     board = Path(board)
     frame = ladder_frame(board, rungs)
-    markdown = ladder_markdown(frame, seeds)
+    markdown = ladder_markdown(frame, seeds, variants, study)
     learning = learning_frame(board, lookup_rows, lookup) if lookup_rows else pd.DataFrame()
     if len(learning):
         markdown += "\n" + learning_markdown(learning, rungs[0].name)

@@ -15,6 +15,9 @@
   pass, condition) column, with in-domain references (``make transfer``);
 - ``ladder``: the severity ladder (:mod:`rsobench.study.ladder`): headroom for pose on rungs
   of seeing and range, then recovery's share of it where there is some;
+- ``ladder-truth``: the ladder's headroom screen and recovery rows on the renders without
+  their Monte Carlo noise (``iss-ladder`` 1.1.0; :mod:`rsobench.study.truth`), each paired
+  against the same row of the ladder's board;
 - ``recipe``: the pose recipe's ablation on ``iss-small-1.0.0`` (:mod:`rsobench.study.recipe`),
   every row with 3 seeds.
 
@@ -28,10 +31,11 @@ from .engine import Sitting, Stage, Study
 from .ladder import LADDER_SPECS, NOMINAL, POSE_SAMPLES, RUNGS, ladder_stages
 from .protocols import CLASSICAL, POSE_INPUTS, UNETS
 from .recipe import ROWS, recipe_stage, write_recipe_table
+from .truth import REFERENCE_BOARD, TRUTH_SPECS, truth_stages
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
                      restore_stage, table_stage, unet_checkpoint, unet_score_stage, unet_stage, unet_train_stage)
 
-LEADERBOARD_SPEC = NOMINAL[0]         # the ladder's nominal rung: iss-ladder-1.0.0 under its first condition
+LEADERBOARD_SPEC = LADDER_SPECS[0]    # the ladder's nominal rung: iss-ladder-1.0.0 under its first condition
 SMALL_SPEC = "iss-small-1.0.0"        # the demo's dataset, and the recipe's
 # the transfer table: the station (every condition of iss-small 1.1.0 and the high pass) and
 # the rocket body; methods learnt on the station's nominal condition (pose: on each object's)
@@ -156,7 +160,14 @@ def _transfer(sitting: Sitting) -> list[Stage]:
 
 
 def _ladder(sitting: Sitting) -> list[Stage]:
-    return ladder_stages(sitting, {name: _spec(name) for name in LADDER_SPECS})
+    return ladder_stages(sitting, {spec.name: spec for spec in map(_spec, LADDER_SPECS)})
+
+
+def _truth(sitting: Sitting) -> list[Stage]:
+    from pathlib import Path
+
+    return truth_stages(sitting, {spec.name: spec for spec in map(_spec, TRUTH_SPECS)},
+                        {spec.name: spec for spec in map(_spec, LADDER_SPECS)}, Path(REFERENCE_BOARD))
 
 
 def _recipe(sitting: Sitting) -> list[Stage]:
@@ -167,7 +178,7 @@ STUDIES = {
     "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
                           "recipe on none and on the U-Net's output with nearest-train, random, the tables "
                           "(1 epoch each; a couple of minutes)", "leaderboard/tiny", (0,), _tiny),
-    "leaderboard": Study("leaderboard", f"the main leaderboard on {LEADERBOARD_SPEC}-1.0.0/{NOMINAL[1]} (the "
+    "leaderboard": Study("leaderboard", f"the main leaderboard on {LEADERBOARD_SPEC}/{NOMINAL[1]} (the "
                                         "ladder's nominal rung; 4,000 / 500 / 1,000 images): the classical recovery "
                                         "rows, unet and gk-unet (seed 0), resnet18-svd on every recovery variant and "
                                         f"the clean oracle (3 seeds, {POSE_SAMPLES:,} samples each), nearest-train on "
@@ -189,6 +200,12 @@ STUDIES = {
                               "recovery variant where clean is measurably better than none, then two recipe rows "
                               "against the lookup on the nominal rung", "leaderboard/ladder",
                     (0, 1, 2), _ladder, borrows=("leaderboard",)),
+    "ladder-truth": Study("ladder-truth", f"the ladder's headroom screen (the pose preset on none and clean, 3 "
+                                          f"seeds, nearest-train on both) and every recovery row on "
+                                          f"{' and '.join(TRUTH_SPECS)} 1.1.0 (the renders sampled where their noise "
+                                          f"is), each paired against the same row of {REFERENCE_BOARD}/ (1.0.0, 64 "
+                                          "spp) on the same test rotations", "leaderboard/ladder-truth", (0, 1, 2),
+                          _truth),
     "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
                               f"it, on {SMALL_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
                     (0, 1, 2), _recipe),

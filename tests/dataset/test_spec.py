@@ -14,7 +14,7 @@ from conftest import DATASETS, spec_dict
 
 
 @pytest.mark.parametrize("name", ["iss-tiny", "iss-small", "iss-small-high", "sl16-small", "iss-paper",
-                                  "iss-paper-random"])
+                                  "iss-paper-random", "iss-ladder", "iss-ladder-low"])
 def test_shipped_specs_load(name):
     spec = load_spec(DATASETS / f"{name}.toml")
     assert spec.name == name
@@ -57,6 +57,44 @@ def test_duplicates_policy_enters_the_hashes_only_when_not_the_default():
     assert once.sha256() != each.sha256() and once.render_sha256() != each.render_sha256()
 
 
+def test_sampling_and_psf_model_enter_the_hashes_only_when_not_the_default():
+    """Adaptive sampling (``render.adaptive_threshold`` above 0) and the exact long-exposure
+    PSF (``stars.psf_model``) came after spec schema 1: their defaults leave every earlier
+    dataset's hashes as they were. The sampling changes the renders; the PSF model changes the
+    conditions, not the renders."""
+    data = spec_dict()
+    fixed = spec_from_dict(data)
+    assert "adaptive_threshold" not in fixed.resolved()["render"]
+    data["render"].update(adaptive_threshold=0.0, adaptive_min_samples=0)
+    assert spec_from_dict(data).sha256() == fixed.sha256()
+    data["render"].update(samples=256, adaptive_threshold=0.01, adaptive_min_samples=16)
+    adaptive = spec_from_dict(data)
+    assert adaptive.resolved()["render"]["adaptive_threshold"] == 0.01
+    assert adaptive.render_sha256() != spec_from_dict({**spec_dict(), "render": {**spec_dict()["render"],
+                                                                                 "samples": 256}}).render_sha256()
+    conditions = spec_dict()
+    name = next(iter(conditions["conditions"]))
+    conditions["conditions"][name].setdefault("stars", {})["psf_model"] = "screens"
+    assert spec_from_dict(conditions).sha256() == fixed.sha256()
+    conditions["conditions"][name]["stars"]["psf_model"] = "long-exposure"
+    exact = spec_from_dict(conditions)
+    assert exact.sha256() != fixed.sha256() and exact.render_sha256() == fixed.render_sha256()
+
+
+def test_ladder_versions_differ_only_in_their_sampling():
+    """iss-ladder 1.1.0 is 1.0.0 with adaptive sampling: the same rotations, splits, conditions
+    and seeds (so that every test image pairs with its twin), other renders."""
+    for name in ("iss-ladder", "iss-ladder-low"):
+        new, old = load_spec(DATASETS / f"{name}.toml"), load_spec(DATASETS / f"{name}-1.0.0.toml")
+        assert (new.version, old.version) == ("1.1.0", "1.0.0") and old.sha256() != new.sha256()
+        a, b = new.resolved(), old.resolved()
+        for key in ("orientations", "splits", "conditions", "seed", "telescope", "observer", "orbit", "object"):
+            assert a[key] == b[key], key
+        assert old.render.adaptive_threshold == 0 < new.render.adaptive_threshold
+        assert {k: v for k, v in a["render"].items() if "samples" not in k and "adaptive" not in k} == \
+            {k: v for k, v in b["render"].items() if "samples" not in k}
+
+
 def _error(mutate) -> SpecError:
     data = spec_dict()
     mutate(data)
@@ -87,6 +125,11 @@ def test_unknown_key_rejected():
     (lambda d: d["telescope"].update(sensor_px=[1920]), "telescope.sensor_px"),
     (lambda d: d["render"].update(resolution=[4000, 135]), "render.resolution"),
     (lambda d: d["render"].update(duplicates="twice"), "render.duplicates"),
+    (lambda d: d["render"].update(adaptive_threshold=1.0), "render.adaptive_threshold"),
+    (lambda d: d["render"].update(adaptive_threshold="low"), "render.adaptive_threshold"),
+    (lambda d: d["render"].update(samples=64, adaptive_threshold=0.01, adaptive_min_samples=128),
+     "render.adaptive_min_samples"),
+    (lambda d: d["render"].update(adaptive_min_samples=8), "render.adaptive_min_samples"),
     (lambda d: d["orbit"].update(time="yesterday"), "orbit.time"),
     (lambda d: d.pop("seed"), "seed"),
 ])

@@ -316,6 +316,51 @@ def test_iss_determinism_and_cache(iss, tmp_path):
         d.close()
 
 
+ADAPTIVE = dict(samples=256, adaptive_threshold=0.01, adaptive_min_samples=16)
+_RENDER_IN_A_PROCESS = """
+import base64, sys
+from rsobench.sim.scene import SceneConfig, SceneRenderer
+cfg = SceneConfig(**eval(sys.argv[1]))
+with SceneRenderer(cfg, sys.argv[2]) as r:
+    print(base64.b64encode(r.render((0.4, -0.3, 1.1)).tobytes()).decode())
+"""
+
+
+def test_adaptive_sampling_is_deterministic(iss, tmp_path):
+    """Adaptive sampling (a noise threshold, at least 16 and at most 256 samples) gives the
+    same bytes twice, on one thread and on two, and in another process; it spends fewer
+    samples than fixed sampling at its cap, so its image differs from that one's."""
+    e = (0.4, -0.3, 1.1)
+    adaptive = _config(**{**ISS_CFG, **ADAPTIVE})
+    with SceneRenderer(adaptive, tmp_path) as r:
+        a = r.render(e)
+        assert np.array_equal(a, r.render(e))
+        render = r.model_info()["render"]
+    assert render["use_adaptive_sampling"] is True
+    assert render["adaptive_threshold"] == pytest.approx(0.01) and render["adaptive_min_samples"] == 16
+    with SceneRenderer(_config(**{**ISS_CFG, **ADAPTIVE, "threads": 1}), tmp_path) as one:
+        assert np.array_equal(a, one.render(e))
+    fields = {f: getattr(adaptive, f) for f in adaptive.__dataclass_fields__}
+    out = subprocess.run([sys.executable, "-c", _RENDER_IN_A_PROCESS, repr(fields), str(tmp_path)],
+                         check=True, capture_output=True, text=True).stdout.split()[-1]
+    assert np.array_equal(np.frombuffer(base64.b64decode(out), dtype=np.float32).reshape(a.shape), a)
+    with SceneRenderer(_config(**{**ISS_CFG, "samples": 256}), tmp_path) as fixed:
+        f = fixed.render(e)
+        assert fixed.model_info()["render"]["use_adaptive_sampling"] is False
+        assert "adaptive_threshold" not in fixed.model_info()["render"]
+    assert not np.array_equal(a, f)
+    assert a.sum() == pytest.approx(f.sum(), rel=0.05)      # the same image, less the noise
+
+
+def test_adaptive_config_errors():
+    with pytest.raises(SpecError) as exc:
+        _config("iss", adaptive_threshold=1.5)
+    assert exc.value.field == "SceneConfig.adaptive_threshold"
+    with pytest.raises(SpecError) as exc:
+        _config("iss", samples=8, adaptive_threshold=0.01, adaptive_min_samples=16)
+    assert exc.value.field == "SceneConfig.adaptive_min_samples"
+
+
 def test_get_renderer_replaces_on_new_config(models, tmp_path):
     cfg1 = _config(models["plate"])
     r1 = get_renderer(cfg1, tmp_path)

@@ -25,7 +25,7 @@ ISS_SPAN_M = math.hypot(109.0, 73.0)     # NASA's published size of the station:
 
 @pytest.fixture(scope="module")
 def specs():
-    return {name: load_spec(REPO / "datasets" / f"{name}.toml") for name in LADDER_SPECS}
+    return {spec.name: spec for spec in (load_spec(REPO / "datasets" / f"{name}.toml") for name in LADDER_SPECS)}
 
 
 def _independent_geometry(spec) -> tuple[float, float]:

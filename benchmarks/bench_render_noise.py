@@ -35,11 +35,11 @@ import time
 
 import numpy as np
 
+from rsobench.bench.render_noise import render_noise
 from rsobench.dataset.generate import resolve_observation, sample_table, scene_config
 from rsobench.dataset.spec import load_spec
 from rsobench.errors import SpecError
 from rsobench.sim.geometry import pixel_scale_arcsec
-from rsobench.bench.render_noise import render_noise
 from rsobench.sim.scene import SceneRenderer
 
 
@@ -74,6 +74,29 @@ def sampling(text: str, base) -> tuple[str, object]:
                                             "'spec'") from None
 
 
+def sharpest_condition(spec):
+    """The spec's condition of the narrowest PSF and its FWHM in pixels: the condition's
+    ``psf_fwhm_arcsec``, else (a PSF file, or no figure) that of its kernel as the generator
+    would have it: the file's, or the exact long-exposure PSF of its star field."""
+    from rsobench.sim.epsf import kernel_fwhm_px
+    from rsobench.sim.kernel import read_psf_kernel
+    from rsobench.sim.stars import true_mean_psf
+
+    scale = pixel_scale_arcsec(spec.telescope.pixel_pitch_um, spec.telescope.focal_length_m)
+
+    def fwhm_px(condition) -> float:
+        if condition.psf_fwhm_arcsec:
+            return condition.psf_fwhm_arcsec / scale
+        if condition.psf_file is not None:
+            return kernel_fwhm_px(read_psf_kernel(condition.psf_path(spec.base_dir)))
+        stars = dataclasses.replace(spec.star_field(condition), psf_model="long-exposure")
+        return kernel_fwhm_px(true_mean_psf(stars, condition.kernel_px))
+
+    widths = {c.name: fwhm_px(c) for c in spec.conditions}
+    sharpest = min(spec.conditions, key=lambda c: widths[c.name])
+    return sharpest, widths[sharpest.name]
+
+
 def measure(path: str, samplings: list[str], reference: str, count: int, echo=print) -> list[dict]:
     """The noise figures of each sampling on ``count`` test rotations of the spec at ``path``;
     one dict a sampling (label, ratio, truth_noise, seconds_per_frame and the raw figures)."""
@@ -83,15 +106,14 @@ def measure(path: str, samplings: list[str], reference: str, count: int, echo=pr
     eulers = table[table.split == "test"][["euler_x", "euler_y", "euler_z"]].to_numpy()[:count]
     base = scene_config(spec, obs, threads=0)
     configs = [sampling(text, base) for text in samplings]
-    scale = pixel_scale_arcsec(spec.telescope.pixel_pitch_um, spec.telescope.focal_length_m)
-    sharpest = min(spec.conditions, key=lambda c: c.psf_fwhm_arcsec or np.inf)
-    fwhm_px = (sharpest.psf_fwhm_arcsec or 1.55) / scale
+    sharpest, fwhm_px = sharpest_condition(spec)
     reference_label, reference_config = sampling(reference, base)
     ref_a, ref_seconds = render_set(dataclasses.replace(reference_config, seed=1), eulers)
     ref_b, _ = render_set(dataclasses.replace(reference_config, seed=2), eulers)
     least = min(sharpest.sensor.noise_scale)
+    scale = pixel_scale_arcsec(spec.telescope.pixel_pitch_um, spec.telescope.focal_length_m)
     echo(f"{spec.dataset_id}: range {obs.range_m / 1e3:.0f} km, {len(eulers)} test rotations, blur FWHM "
-         f"{sharpest.psf_fwhm_arcsec:g}\" ({sharpest.name}), references 2 x {reference_label} "
+         f"{fwhm_px * scale:.3g}\" ({sharpest.name}), references 2 x {reference_label} "
          f"({ref_seconds:.2f} s a frame), noise scale {least:g}")
     rows = []
     for label, config in configs:

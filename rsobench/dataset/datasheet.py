@@ -121,6 +121,10 @@ def datasheet(manifest: dict) -> str:
     regen = f"rsobench generate --spec {m['name']}"
     use_denoising = model.get("render", {}).get("use_denoising")
     denoise = ", no denoising" if use_denoising is False else ""
+    models = {c.get("stars", {}).get("psf_model", "screens") for c in spec["conditions"].values() if "stars" in c}
+    star_psf = ("whose stars have the exact long-exposure von Karman PSF" if models == {"long-exposure"} else
+                "through von Karman phase screens" if models <= {"screens"} else
+                "through von Karman phase screens or with the exact long-exposure PSF (per condition)")
     sampling = (f"adaptive sampling (Cycles' noise threshold {render['adaptive_threshold']:g}, from "
                 f"{render.get('adaptive_min_samples', 0) or 'automatic'} to {render['samples']} samples per pixel, "
                 "spent where the render noise is)" if render.get("adaptive_threshold") else
@@ -209,7 +213,7 @@ def datasheet(manifest: dict) -> str:
            "rotation share one clean file, and each is degraded with its own noise."
            if render.get("duplicates") == "once" else ""),
         "- **Degradation**: per condition, the render is blurred by an effective PSF (ePSF) built with "
-        "Anderson's method (photutils) from simulated star frames through von Karman phase screens (or read from "
+        f"Anderson's method (photutils) from simulated star frames {star_psf} (or read from "
         "a PSF file), plus a wide Moffat halo; then bloom, sky background, shot and read noise scaled by a "
         "per-image `noise_scale`, whole ADU, bias removed, clipped:",
         "",

@@ -105,7 +105,9 @@ def dataset_card(path: str | Path) -> str:
         f"  orientations {orient_text}: {dup['samples']} samples, {dup['distinct_rotations']} distinct rotations",
         f"  splits       {m['splits']['method']}: {split_text}{flag}",
         f"  images       {cam['width']} x {cam['height']} px, {cam['pixel_scale_arcsec']:.3f} arcsec/px, "
-        f"{spec['render']['samples']} spp, exposure {spec['render']['exposure']}",
+        + (f"adaptive sampling {spec['render'].get('adaptive_min_samples', 0)}-{spec['render']['samples']} spp "
+           f"(threshold {spec['render']['adaptive_threshold']:g})" if spec["render"].get("adaptive_threshold")
+           else f"{spec['render']['samples']} spp") + f", exposure {spec['render']['exposure']}",
         f"  geometry     {geo['time_utc']}: range {geo['range_m'] / 1e3:.1f} km, elevation "
         f"{geo['elevation_deg']:.1f} deg (airmass {airmass(geo['elevation_deg']):.2f}), sun phase angle "
         f"{geo['phase_angle_deg']:.1f} deg, "

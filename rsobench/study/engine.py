@@ -60,8 +60,11 @@ DATASET_CARDS = "datasets"
 # board holds measured rates: frames of `generate` at 64 spp (bench_generate: 4.04
 # frames/s) and their degradation; images of each recovery method on iss-small's test
 # split (leaderboard/iss-small/*-recovery.md); training samples (~55 s per 800 U-Net images and ~12 s
-# per 800 pose images an epoch, validation included); images scored.
-RATES = {"render": 0.30, "degrade": 0.03, "restore:none": 0.0005, "restore:clean": 0.0005,
+# per 800 pose images an epoch, validation included); images scored. The adaptive samplings of the
+# shipped specs: bench_render_noise on 6 test rotations of each (another adaptive sampling, until
+# measured, takes the 64-spp figure).
+RATES = {"render": 0.30, "render:adaptive:1024:0.007:64": 0.75, "render:adaptive:8192:0.003:64": 1.7,
+         "degrade": 0.03, "restore:none": 0.0005, "restore:clean": 0.0005,
          "restore:arnoldi-tikhonov": 0.037, "restore:hgmres": 0.037, "restore:gk-tikhonov": 0.015,
          "restore:unet": 0.045, "restore:gk-unet": 0.052, "train:unet": 0.075, "train:gk-unet": 0.075,
          "train:resnet18-svd": 0.015, "train:resnet50-svd": 0.06, "evaluate": 0.005, "table": 10.0,
@@ -530,6 +533,8 @@ def cached_preparations(stages: list[Stage], sitting: Sitting) -> set[str]:
 def _rate(ledger: Ledger, name: str, kind: str) -> float:
     """Seconds per unit of rate ``name``: measured, else the 2-core figure."""
     rate = ledger.rate(name)
+    if rate is None and name.startswith("render:") and name not in RATES:
+        name = "render"
     return rate if rate is not None else RATES.get(name, RATES.get(kind, 1.0))
 
 

@@ -42,6 +42,15 @@ def renders(spec) -> int:
     return int(rotation_groups(orientation_set(spec.orientations, spec.seed)[1]).max()) + 1
 
 
+def render_rate(spec) -> str:
+    """The rate (:attr:`rsobench.study.engine.Stage.rate`) of a spec's renders: ``render``
+    for fixed sampling, one name for each adaptive sampling (``render:adaptive:MAX:THRESHOLD:MIN``:
+    its seconds a frame depend on where the glints send the samples, not on a count)."""
+    r = spec.render
+    return "render" if not r.adaptive_threshold else \
+        f"render:adaptive:{r.samples}:{r.adaptive_threshold:g}:{r.adaptive_min_samples}"
+
+
 def split_size(spec, split: str) -> int:
     """Images of a split, from the spec's fractions (before the dataset exists)."""
     return max(1, round(frames(spec) * getattr(spec.splits, split)))
@@ -67,7 +76,7 @@ def training_facts(result, model: str) -> dict:
 def dataset_generation(spec) -> tuple[str, int, str]:
     """A stage's preparation (:attr:`rsobench.study.engine.Stage.prepare`) where the cache
     lacks ``spec``'s dataset: generating it, its renders at the render rate."""
-    return (f"data:{spec.dataset_id}/manifest.json", renders(spec), "render")
+    return (f"data:{spec.dataset_id}/manifest.json", renders(spec), render_rate(spec))
 
 
 def split_restoration(spec, condition: str, method: str, params: dict | None = None, noise: str = "estimated",
@@ -135,7 +144,7 @@ def dataset_stage(spec, needed_by: tuple[str, ...], renders_shared: bool = False
 
     return Stage(f"dataset/{spec.dataset_id}", "dataset",
                  f"dataset {spec.dataset_id}" + (" (the renders reused)" if renders_shared else ""), (card,), run,
-                 frames(spec) if renders_shared else renders(spec), "frames", "degrade" if renders_shared else "render",
+                 frames(spec) if renders_shared else renders(spec), "frames", "degrade" if renders_shared else render_rate(spec),
                  needed_by=needed_by)
 
 

@@ -16,7 +16,7 @@
 - ``ladder``: the severity ladder (:mod:`rsobench.study.ladder`): headroom for pose on rungs
   of seeing and range, then recovery's share of it where there is some;
 - ``ladder-truth``: the ladder's headroom screen and recovery rows on the renders without
-  their Monte Carlo noise (``iss-ladder`` 1.1.0; :mod:`rsobench.study.truth`), each paired
+  their Monte Carlo noise (``iss-ladder-1.1.0``; :mod:`rsobench.study.truth`), each paired
   against the same row of the ladder's board;
 - ``recipe``: the pose recipe's ablation on ``iss-small-1.0.0`` (:mod:`rsobench.study.recipe`),
   every row with 3 seeds.
@@ -202,7 +202,7 @@ STUDIES = {
                     (0, 1, 2), _ladder, borrows=("leaderboard",)),
     "ladder-truth": Study("ladder-truth", f"the ladder's headroom screen (the pose preset on none and clean, 3 "
                                           f"seeds, nearest-train on both) and every recovery row on "
-                                          f"{' and '.join(TRUTH_SPECS)} 1.1.0 (the renders sampled where their noise "
+                                          f"{' and '.join(TRUTH_SPECS)} (the renders sampled where their noise "
                                           f"is), each paired against the same row of {REFERENCE_BOARD}/ (1.0.0, 64 "
                                           "spp) on the same test rotations", "leaderboard/ladder-truth", (0, 1, 2),
                           _truth),

@@ -37,7 +37,7 @@ from .headroom import load_errors
 from .ladder import RECOVERY_ROWS, RUNGS, STEM, Rung, ladder_plan, write_ladder_tables
 from .stages import report_stage
 
-TRUTH_SPECS = ("iss-ladder", "iss-ladder-low")                  # the current versions (1.1.0)
+TRUTH_SPECS = ("iss-ladder-1.1.0", "iss-ladder-low-1.1.0")      # the spec files of 1.1.0
 REFERENCE_BOARD = "leaderboard/ladder"                          # the ladder's board, on 1.0.0
 TRUTH_STEM = "iss-ladder-truth"
 RECOVERY_METRICS = (("mse_footprint", "footprint MSE", "{:.3e}"), ("psnr_footprint", "footprint PSNR dB", "{:.2f}"),
@@ -149,10 +149,9 @@ def _recovery_line(new: pd.DataFrame, old: pd.DataFrame, none_new: pd.DataFrame,
             line.update({f"{column}_vs_none_{side}{k}": v for k, v in _interval(d).items()})
         d = paired_contrast([m["new"], m["none_new"], m["old"], m["none_old"]], (1, -1, -1, 1))
         line.update({f"{column}_vs_none_change{k}": v for k, v in _interval(d).items()})
-    line["mse_ratio_to_none_old"] = line["mse_footprint_old"] / float(none_old.set_index("sample_id")
-                                                                       .loc[:, "mse_footprint"].mean())
-    line["mse_ratio_to_none_new"] = line["mse_footprint_new"] / float(none_new.set_index("sample_id")
-                                                                       .loc[:, "mse_footprint"].mean())
+        if column == "mse_footprint":
+            for side in ("old", "new"):
+                line[f"mse_ratio_to_none_{side}"] = float(m[side].mean() / m[f"none_{side}"].mean())
     return line
 
 

@@ -63,17 +63,55 @@ def test_figures_match_a_direct_computation():
         render_noise(truth[:2], a, b, fwhm, sensor, 1.0)
 
 
+def _direct_figures(frames, a, b, fwhm_px, sensor):
+    """The figures from their definitions, by plain numpy: a second implementation."""
+    sigma = fwhm_px / FWHM_PER_SIGMA
+    blur = lambda x: ndimage.gaussian_filter(x.astype(float), (0, sigma, sigma))  # noqa: E731
+    out = {}
+    bx, ba, bb = blur(frames), blur(a), blur(b)
+    m = (ba + bb) / 2
+    mask = m > 0.01 * m.max(axis=(1, 2), keepdims=True)
+    var = np.mean((bx - m)[mask] ** 2) - np.mean((ba - bb)[mask] ** 2) / 4
+    sensor_rms = np.sqrt(np.mean([sensor.noise_sigma(1.0, v) ** 2 for v in m[mask]]))
+    out["ratio"] = np.sqrt(max(var, 0)) / sensor_rms
+    t = (a.astype(float) + b) / 2
+    mask = t > 0.01 * t.max(axis=(1, 2), keepdims=True)
+    var = np.mean((frames - t)[mask] ** 2) - np.mean((a.astype(float) - b)[mask] ** 2) / 4
+    out["truth_noise"] = np.sqrt(max(var, 0)) / t[mask].mean()
+    return out
+
+
 def test_benchmark_on_the_tiny_spec(monkeypatch, capsys):
-    """bench_render_noise on iss-tiny (real renders, a few samples): one row per sampling, the
-    fixed 4-spp render noisier than the adaptive one capped at 64 and both figures finite."""
+    """bench_render_noise on iss-tiny (real renders, a few samples): one row per sampling, each
+    row's figures equal to a direct computation from the same renders (bit-identical: the same
+    seeds), and the fixed 4-spp render noisier than the adaptive one capped at 64."""
+    import dataclasses
+
     monkeypatch.syspath_prepend(str(REPO / "benchmarks"))
     sys.modules.pop("bench_render_noise", None)
     import bench_render_noise
+    from rsobench.dataset.generate import resolve_observation, sample_table, scene_config
+    from rsobench.dataset.spec import load_spec
 
-    rows = bench_render_noise.main([str(REPO / "datasets" / "iss-tiny.toml"), "--sampling", "4", "a64:0.02:4",
-                                    "--reference", "64", "--frames", "2"])
+    path = REPO / "datasets" / "iss-tiny.toml"
+    rows = bench_render_noise.main([str(path), "--sampling", "4", "a64:0.02:4", "--reference", "64", "--frames", "2"])
     assert [r["sampling"] for r in rows] == ["4 spp", "adaptive 64, 0.02, min 4"]
-    fixed, adaptive = rows
-    assert all(np.isfinite([r["ratio"], r["truth_noise"], r["seconds_per_frame"]]).all() for r in rows)
-    assert fixed["truth_noise"] > adaptive["truth_noise"] and fixed["ratio"] > adaptive["ratio"]
     assert "truth noise" in capsys.readouterr().out
+    spec = load_spec(path)
+    obs = resolve_observation(spec)
+    table = sample_table(spec, obs).drop_duplicates("sample_id")
+    eulers = table[table.split == "test"][["euler_x", "euler_y", "euler_z"]].to_numpy()[:2]
+    base = scene_config(spec, obs)
+    fixed = dataclasses.replace(base, samples=64)
+    a, _ = bench_render_noise.render_set(dataclasses.replace(fixed, seed=1), eulers)
+    b, _ = bench_render_noise.render_set(dataclasses.replace(fixed, seed=2), eulers)
+    condition, fwhm_px = bench_render_noise.sharpest_condition(spec)
+    assert condition.name == "nominal" and 2.0 < fwhm_px < 3.0          # 1.5", not poor-seeing's 2.2"
+    for row, config in zip(rows, (dataclasses.replace(base, samples=4, seed=0),
+                                  dataclasses.replace(base, samples=64, adaptive_threshold=0.02,
+                                                      adaptive_min_samples=4, seed=0)), strict=True):
+        frames, _ = bench_render_noise.render_set(config, eulers)
+        direct = _direct_figures(frames, a, b, fwhm_px, condition.sensor)
+        assert row["ratio"] == pytest.approx(direct["ratio"], rel=1e-6)
+        assert row["truth_noise"] == pytest.approx(direct["truth_noise"], rel=1e-6)
+    assert rows[0]["truth_noise"] > rows[1]["truth_noise"] and rows[0]["ratio"] > rows[1]["ratio"]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import pandas as pd
 import pytest
@@ -81,18 +82,29 @@ def test_sampling_and_psf_model_enter_the_hashes_only_when_not_the_default():
     assert exact.sha256() != fixed.sha256() and exact.render_sha256() == fixed.render_sha256()
 
 
-def test_ladder_versions_differ_only_in_their_sampling():
+def test_ladder_versions_differ_only_where_they_say():
     """iss-ladder 1.1.0 is 1.0.0 with adaptive sampling: the same rotations, splits, conditions
-    and seeds (so that every test image pairs with its twin), other renders."""
+    and seeds (so that every test image pairs with its twin), other renders; 1.2.0 is 1.1.0's
+    renders with the exact long-exposure PSF (and, at 10 deg, a third night)."""
     for name in ("iss-ladder", "iss-ladder-low"):
-        new, old = load_spec(DATASETS / f"{name}.toml"), load_spec(DATASETS / f"{name}-1.0.0.toml")
-        assert (new.version, old.version) == ("1.1.0", "1.0.0") and old.sha256() != new.sha256()
-        a, b = new.resolved(), old.resolved()
+        old, mid, new = (load_spec(DATASETS / f"{n}.toml") for n in (f"{name}-1.0.0", f"{name}-1.1.0", name))
+        assert (old.version, mid.version, new.version) == ("1.0.0", "1.1.0", "1.2.0")
+        a, b = mid.resolved(), old.resolved()
         for key in ("orientations", "splits", "conditions", "seed", "telescope", "observer", "orbit", "object"):
             assert a[key] == b[key], key
-        assert old.render.adaptive_threshold == 0 < new.render.adaptive_threshold
+        assert old.render.adaptive_threshold == 0 < mid.render.adaptive_threshold
         assert {k: v for k, v in a["render"].items() if "samples" not in k and "adaptive" not in k} == \
             {k: v for k, v in b["render"].items() if "samples" not in k}
+        assert mid.render_sha256() != old.render_sha256() and new.render_sha256() == mid.render_sha256()
+        assert [c.name for c in new.conditions][:len(mid.conditions)] == [c.name for c in mid.conditions]
+        for c in new.conditions:
+            assert new.star_field(c).psf_model == "long-exposure"
+        for c in mid.conditions:
+            assert mid.star_field(c).psf_model == "screens"
+            assert new.star_field(new.condition(c.name)) == \
+                dataclasses.replace(mid.star_field(c), psf_model="long-exposure")
+    assert [c.name for c in load_spec(DATASETS / "iss-ladder-low.toml").conditions] == \
+        ["r0-105mm", "r0-50mm", "r0-33mm"]
 
 
 def _error(mutate) -> SpecError:

@@ -70,14 +70,19 @@ def test_long_exposure_model_matches_galsim(dataset_id, condition):
 
 
 def test_the_rung_the_screens_refuse_is_possible_with_the_exact_model():
-    ladder = load_spec(DATASETS / "iss-ladder-low.toml")
-    stars = dataclasses.replace(ladder.star_field(ladder.conditions[0]), **LOW_AND_BAD)
+    """r0 = 3.3 cm at 10 deg: the phase screens would need a 1,458-point FFT (above the cap);
+    the exact model samples it (iss-ladder-low 1.2.0's r0-33mm) at GalSim's FWHM."""
+    screens = load_spec(DATASETS / "iss-ladder-low-1.1.0.toml")
+    stars = dataclasses.replace(screens.star_field(screens.conditions[0]), **LOW_AND_BAD)
     with pytest.raises(SpecError) as exc:
         _Sampling.from_spec(stars)
     assert exc.value.field == "psf.r0_m" and "1024" in exc.value.allowed
-    exact = dataclasses.replace(stars, psf_model="long-exposure")
-    ours = kernel_fwhm_px(true_mean_psf(exact, 45)) * exact.pixel_scale_arcsec
-    assert 7.5 < ours < 8.5 and ours == pytest.approx(galsim_fwhm_arcsec(exact), rel=0.01)
+    rung = load_spec(DATASETS / "iss-ladder-low.toml").condition("r0-33mm")
+    exact = load_spec(DATASETS / "iss-ladder-low.toml").star_field(rung)
+    assert exact == dataclasses.replace(stars, psf_model="long-exposure", frames=24, stars_per_frame=150)
+    ours = kernel_fwhm_px(true_mean_psf(exact, rung.kernel_px)) * exact.pixel_scale_arcsec
+    assert ours == pytest.approx(rung.psf_fwhm_arcsec, rel=0.01)
+    assert ours == pytest.approx(galsim_fwhm_arcsec(exact), rel=0.01)
     with pytest.raises(SpecError) as exc:
         dataclasses.replace(stars, psf_model="speckle").validate()
     assert exc.value.field == "psf.psf_model" and "long-exposure" in exc.value.allowed

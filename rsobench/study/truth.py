@@ -27,6 +27,7 @@ import json
 import math
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from ..bench.compare import error_matrix, paired_contrast, paired_difference, shared_images
@@ -149,17 +150,24 @@ def _recovery_line(new: pd.DataFrame, old: pd.DataFrame, none_new: pd.DataFrame,
             line.update({f"{column}_vs_none_{side}{k}": v for k, v in _interval(d).items()})
         d = paired_contrast([m["new"], m["none_new"], m["old"], m["none_old"]], (1, -1, -1, 1))
         line.update({f"{column}_vs_none_change{k}": v for k, v in _interval(d).items()})
-        if column == "mse_footprint":
+        if column == "mse_footprint":              # a few saturated glints can set the mean: the median too
             for side in ("old", "new"):
                 line[f"mse_ratio_to_none_{side}"] = float(m[side].mean() / m[f"none_{side}"].mean())
+                line[f"mse_footprint_median_{side}"] = float(np.median(m[side]))
     return line
 
 
-def _change(row, key: str, spec: str = "{:+.3f}") -> str:
+CHANGE_WORDS = {"helps": "lower", "hurts": "higher", "no measurable difference": "no measurable difference"}
+GAP_WORDS = {"helps": "clean better", "hurts": "degraded better", "no measurable difference": "no measurable difference"}
+
+
+def _change(row, key: str, spec: str = "{:+.3f}", words: dict | None = CHANGE_WORDS) -> str:
+    """``value [low, high]`` and, with ``words``, what its verdict says (``helps``: below 0)."""
     value = row.get(key)
     if value is None or not isinstance(value, float) or not math.isfinite(value):
         return "-"
-    return f"{spec.format(value)} [{spec.format(row[key + '_low'])}, {spec.format(row[key + '_high'])}]"
+    text = f"{spec.format(value)} [{spec.format(row[key + '_low'])}, {spec.format(row[key + '_high'])}]"
+    return f"{text} {words[row[key + '_verdict']]}" if words else text
 
 
 def truth_markdown(frame: pd.DataFrame, cards: dict[str, dict]) -> str:
@@ -189,29 +197,33 @@ def truth_markdown(frame: pd.DataFrame, cards: dict[str, dict]) -> str:
         def trip(key):
             return f"{row[key + '_old']:.3f} -> {row[key + '_new']:.3f} ({_change(row, key + '_change')})"
         lines.append(f"| {row.rung} | {int(row.images)} | {trip('preset_none')} | {trip('preset_clean')} | "
-                     f"{_change(row, 'preset_gap_old')} | {_change(row, 'preset_gap_new')} | "
-                     f"{_change(row, 'preset_gap_change')} | {trip('nearest_none')} | {trip('nearest_clean')} | "
-                     f"{_change(row, 'nearest_gap_old')} {row.get('nearest_gap_old_verdict', '')} | "
-                     f"{_change(row, 'nearest_gap_new')} {row.get('nearest_gap_new_verdict', '')} |")
+                     f"{_change(row, 'preset_gap_old', words=GAP_WORDS)} | "
+                     f"{_change(row, 'preset_gap_new', words=GAP_WORDS)} | {_change(row, 'preset_gap_change')} | "
+                     f"{trip('nearest_none')} | {trip('nearest_clean')} | "
+                     f"{_change(row, 'nearest_gap_old', words=GAP_WORDS)} | "
+                     f"{_change(row, 'nearest_gap_new', words=GAP_WORDS)} |")
     if not len(pose):
         lines.append("| pending | | | | | | | | | | |")
     recovery = frame[frame.kind == "recovery"] if len(frame) else frame
     lines += ["", "## Recovery rows", "",
               "Each row's footprint metrics on the old and the new renders, each scored against its own "
-              "renders' truth; *vs none*: the row - `none` on each side (footprint MSE), and how that changed "
-              "(negative: the row is further ahead of no recovery on the new renders).", "",
+              "renders' truth (*lower*, *higher*: the new renders' figure, measurably); *MSE / none*: the row's "
+              "mean footprint MSE over `none`'s on each side; *MSE vs none, change*: (row - none) on the new "
+              "renders - (row - none) on the old, footprint MSE (*lower*: the row is further ahead of no "
+              "recovery on the new renders).", "",
               "| Rung | Row | " + " | ".join(f"{label} old -> new (change)" for _, label, _ in RECOVERY_METRICS)
-              + " | MSE / none, old | MSE / none, new | MSE vs none, change |",
-              "|---|---|" + "---|" * len(RECOVERY_METRICS) + "---:|---:|---|"]
+              + " | Median footprint MSE old -> new | MSE / none, old | MSE / none, new | MSE vs none, change |",
+              "|---|---|" + "---|" * len(RECOVERY_METRICS) + "---:|---:|---:|---|"]
     for _, row in recovery.iterrows():
         cells = [f"{spec.format(row[c + '_old'])} -> {spec.format(row[c + '_new'])} "
                  f"({_change(row, c + '_change', '{:+.2e}' if 'mse' in c else '{:+.3f}')})"
                  for c, _, spec in RECOVERY_METRICS]
+        against = "-" if row.row == "none" else _change(row, "mse_footprint_vs_none_change", "{:+.2e}")
         lines.append(f"| {row.rung} | {row.row} | " + " | ".join(cells)
-                     + f" | {row.mse_ratio_to_none_old:.3f} | {row.mse_ratio_to_none_new:.3f} | "
-                     f"{_change(row, 'mse_footprint_vs_none_change', '{:+.2e}')} |")
+                     + f" | {row.mse_footprint_median_old:.3e} -> {row.mse_footprint_median_new:.3e} | "
+                     f"{row.mse_ratio_to_none_old:.3f} | {row.mse_ratio_to_none_new:.3f} | {against} |")
     if not len(recovery):
-        lines.append("| pending |" + " |" * (len(RECOVERY_METRICS) + 4))
+        lines.append("| pending |" + " |" * (len(RECOVERY_METRICS) + 5))
     lines += ["", "Made by `rsobench study run ladder-truth` from the records under `records/` and the ladder's "
                   f"board (`{REFERENCE_BOARD}/`); `docs/studies.md`."]
     return "\n".join(lines) + "\n"

@@ -114,6 +114,7 @@ def test_the_comparison_matches_a_direct_computation(tmp_path):
     assert gk.mse_footprint_change_verdict == "helps"
     assert gk.mse_ratio_to_none_new == pytest.approx(mse["new"][0].mean() / mse["new"][1].mean())
     assert gk.mse_ratio_to_none_new < gk.mse_ratio_to_none_old                    # the rows separate more
+    assert gk.mse_footprint_median_new == pytest.approx(np.median(mse["new"][0]))
     assert gk.mse_footprint_vs_none_change == pytest.approx((mse["new"][0] - mse["new"][1]).mean()
                                                             - (mse["old"][0] - mse["old"][1]).mean())
     markdown = write_truth_tables(new, [rungs["new"]], old, [rungs["old"]])

@@ -679,7 +679,6 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
     while True:
         todo = [s.stage for s in statuses if not s.done]
         sources = {s.stage.key: s.source for s in statuses if s.source is not None}
-        cached = cached_preparations(todo, sitting)
         if not todo:
             break
         again = [s.key for s in todo if s.key in result.ran and not s.inputs]
@@ -690,7 +689,9 @@ def run_study(study: Study, sitting: Sitting, until: float | None = None) -> Stu
                 known = {s.key for s in todo}
                 if any(not s.done and s.stage.key not in known for s in plan(study, sitting)):
                     break
-            ahead = estimates(todo[i - 1:], ledger, sources, cached)
+            # what the cache holds now: a stage of this round (a dataset stage) may have made a
+            # later one's preparation
+            ahead = estimates(todo[i - 1:], ledger, sources, cached_preparations(todo[i - 1:], sitting))
             expected, left = ahead[0], sum(ahead)
             if deadline is not None and time.perf_counter() + expected > deadline:
                 result.stopped = True

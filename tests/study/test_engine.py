@@ -119,6 +119,30 @@ def test_until_starts_no_stage_it_cannot_finish(tmp_path, capsys):
     assert not (tmp_path / "board").exists() and not (tmp_path / "cache").exists()
 
 
+def test_a_preparation_made_earlier_in_the_sitting_is_not_counted_again(tmp_path, monkeypatch, capsys):
+    """A stage that needs a dataset its round's first stage generates: once that stage has
+    made it, the second is estimated without the generation (~1 h at the render rate here),
+    so a deadline that leaves a minute starts it."""
+    def make(sitting):
+        (sitting.data / "toy-1.0.0").mkdir(parents=True)
+        (sitting.data / "toy-1.0.0" / "manifest.json").write_text("{}")
+        sitting.board.mkdir(parents=True, exist_ok=True)
+        (sitting.board / "dataset.txt").write_text("made")
+
+    def use(sitting):
+        (sitting.board / "used.txt").write_text("used")
+
+    stages = [Stage("dataset/toy", "dataset", "the dataset", ("dataset.txt",), make, 1, "frames", "degrade"),
+              Stage("evaluate/toy", "evaluate", "a stage on it", ("used.txt",), use, 1, "images", "evaluate",
+                    prepare=(("data:toy-1.0.0/manifest.json", 12_000, "render"),))]
+    monkeypatch.setitem(STUDIES, "toy", Study("toy", "two stages", "unused", (0,), lambda sitting: stages))
+    code = main(["study", "run", "toy", "--board", str(tmp_path / "board"), "--cache", str(tmp_path / "cache"),
+                 "--until", "60s", "--no-progress"])
+    out = capsys.readouterr().out
+    assert code == 0 and "stopping before" not in out
+    assert (tmp_path / "board" / "used.txt").read_text() == "used"
+
+
 def _toy(calls: list, interrupt: set) -> Study:
     def stage(key: str) -> Stage:
         def run(sitting):

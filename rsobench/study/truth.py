@@ -108,32 +108,33 @@ def truth_frame(board: str | Path, rungs: list[Rung], reference: str | Path, old
 
 
 def _pose_line(board: Path, new: Rung, reference: Path, old: Rung) -> dict | None:
-    rows = {}
-    for side, where, rung in (("new", board, new), ("old", reference, old)):
-        for name in POSE_INPUTS:
-            rows[(side, "preset", name)] = load_errors(where, rung.pose.get(name, []), every=True) \
-                if rung.pose.get(name) else None
-            rows[(side, "nearest", name)] = load_errors(where, [rung.nearest[name]]) if name in rung.nearest else None
-    if any(not v for v in rows.values()):
-        return None
-    ids = shared_images(*rows.values())
-    m = {key: error_matrix(frames, ids) for key, frames in rows.items()}
-    line = {"images": len(ids)}
+    """The preset's and the lookup's figures, each where its records are in both boards."""
+    line = {}
     for who in ("preset", "nearest"):
+        rows = {}
+        for side, where, rung in (("new", board, new), ("old", reference, old)):
+            for name in POSE_INPUTS:
+                paths = rung.pose.get(name, []) if who == "preset" else [rung.nearest[name]] * (name in rung.nearest)
+                rows[(side, name)] = load_errors(where, paths) if paths else None
+        if any(not v for v in rows.values()):
+            continue
+        ids = shared_images(*rows.values())
+        m = {key: error_matrix(frames, ids) for key, frames in rows.items()}
+        line[f"{who}_images"] = len(ids)
         for name in POSE_INPUTS:
             key = f"{who}_{name}"
-            line[f"{key}_old"], line[f"{key}_new"] = float(m[("old", who, name)].mean()), float(m[("new", who, name)].mean())
-            line[f"{key}_seeds"] = len(m[("new", who, name)])
+            line[f"{key}_old"], line[f"{key}_new"] = float(m[("old", name)].mean()), float(m[("new", name)].mean())
+            line[f"{key}_seeds"] = len(m[("new", name)])
             line.update({f"{key}_change{k}": v for k, v in
-                         _interval(paired_difference(m[("new", who, name)], m[("old", who, name)])).items()})
+                         _interval(paired_difference(m[("new", name)], m[("old", name)])).items()})
         # clean - none for this row on each side, and how it changed
         for side in ("old", "new"):
-            d = paired_difference(m[(side, who, CLEAN)], m[(side, who, "none")])
+            d = paired_difference(m[(side, CLEAN)], m[(side, "none")])
             line.update({f"{who}_gap_{side}{k}": v for k, v in _interval(d).items()})
-        d = paired_contrast([m[("new", who, CLEAN)], m[("new", who, "none")], m[("old", who, CLEAN)],
-                             m[("old", who, "none")]], (1, -1, -1, 1))
+        d = paired_contrast([m[("new", CLEAN)], m[("new", "none")], m[("old", CLEAN)], m[("old", "none")]],
+                            (1, -1, -1, 1))
         line.update({f"{who}_gap_change{k}": v for k, v in _interval(d).items()})
-    return line
+    return line or None
 
 
 def _recovery_line(new: pd.DataFrame, old: pd.DataFrame, none_new: pd.DataFrame, none_old: pd.DataFrame) -> dict:
@@ -162,10 +163,11 @@ GAP_WORDS = {"helps": "clean better", "hurts": "degraded better", "no measurable
 
 
 def _change(row, key: str, spec: str = "{:+.3f}", words: dict | None = CHANGE_WORDS) -> str:
-    """``value [low, high]`` and, with ``words``, what its verdict says (``helps``: below 0)."""
+    """``value [low, high]`` and, with ``words``, what its verdict says (``helps``: below 0);
+    ``pending`` while its records are not in both boards."""
     value = row.get(key)
     if value is None or not isinstance(value, float) or not math.isfinite(value):
-        return "-"
+        return "pending"
     text = f"{spec.format(value)} [{spec.format(row[key + '_low'])}, {spec.format(row[key + '_high'])}]"
     return f"{text} {words[row[key + '_verdict']]}" if words else text
 
@@ -195,8 +197,12 @@ def truth_markdown(frame: pd.DataFrame, cards: dict[str, dict]) -> str:
               "|---|---:|---|---|---|---|---|---|---|---|---|"]
     for _, row in pose.iterrows():
         def trip(key):
+            if not isinstance(row.get(key + "_old"), float) or not math.isfinite(row[key + "_old"]):
+                return "pending"
             return f"{row[key + '_old']:.3f} -> {row[key + '_new']:.3f} ({_change(row, key + '_change')})"
-        lines.append(f"| {row.rung} | {int(row.images)} | {trip('preset_none')} | {trip('preset_clean')} | "
+        images = next((int(row[k]) for k in ("preset_images", "nearest_images")
+                       if isinstance(row.get(k), float) and math.isfinite(row[k])), 0)
+        lines.append(f"| {row.rung} | {images} | {trip('preset_none')} | {trip('preset_clean')} | "
                      f"{_change(row, 'preset_gap_old', words=GAP_WORDS)} | "
                      f"{_change(row, 'preset_gap_new', words=GAP_WORDS)} | {_change(row, 'preset_gap_change')} | "
                      f"{trip('nearest_none')} | {trip('nearest_clean')} | "

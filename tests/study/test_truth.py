@@ -90,7 +90,7 @@ def test_the_comparison_matches_a_direct_computation(tmp_path):
     new, old = tmp_path / "new", tmp_path / "old"
     m = {(side, name): _matrix(b, r.pose[name]) for side, b, r in (("new", new, rungs["new"]), ("old", old, rungs["old"]))
          for name in ("none", CLEAN)}
-    assert pose.rung == "iss-ladder/r0-50mm" and pose.images == 300
+    assert pose.rung == "iss-ladder/r0-50mm" and pose.preset_images == pose.nearest_images == 300
     assert pose.preset_clean_old == pytest.approx(m[("old", CLEAN)].mean())
     direct = paired_difference(m[("new", CLEAN)], m[("old", CLEAN)])
     assert (pose.preset_clean_change, pose.preset_clean_change_low) == pytest.approx((direct.mean, direct.low))
@@ -123,10 +123,19 @@ def test_the_comparison_matches_a_direct_computation(tmp_path):
 
 
 def test_rows_missing_on_either_side_are_left_out(tmp_path):
+    """A recovery row missing from either board is left out; the lookup's figures stand where
+    its records are in both boards while the preset's are pending."""
     rungs = _boards(tmp_path, images=40)
     (tmp_path / "old" / rungs["old"].pose["none"][0]).unlink()
     (tmp_path / "new" / rungs["new"].recovery["gk-tikhonov"]).unlink()
     frame = truth_frame(tmp_path / "new", [rungs["new"]], tmp_path / "old", [rungs["old"]])
-    assert list(frame.row) == ["none"]
+    assert list(frame.row) == ["screen", "none"]
+    pose = frame.iloc[0]
+    assert "preset_none_old" not in frame.columns and pose.nearest_images == 40
     markdown = write_truth_tables(tmp_path / "new", [rungs["new"]], tmp_path / "old", [rungs["old"]])
-    assert "| pending |" in markdown
+    line = next(x for x in markdown.splitlines() if x.startswith("| iss-ladder/r0-50mm | 40 |"))
+    assert line.count("pending") == 5 and " -> " in line                 # the preset's five cells; the lookup's
+    for side in ("old", "new"):
+        for path in (tmp_path / side).rglob("*.json"):
+            path.unlink()
+    assert "| pending |" in write_truth_tables(tmp_path / "new", [rungs["new"]], tmp_path / "old", [rungs["old"]])

@@ -24,7 +24,6 @@ the new renders (``iss-ladder-test-ladder.{md,csv,png}``), each rung's tables, `
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -166,7 +165,7 @@ def _change(row, key: str, spec: str = "{:+.3f}", words: dict | None = CHANGE_WO
     """``value [low, high]`` and, with ``words``, what its verdict says (``helps``: below 0);
     ``pending`` while its records are not in both boards."""
     value = row.get(key)
-    if value is None or not isinstance(value, float) or not math.isfinite(value):
+    if value is None or pd.isna(value):
         return "pending"
     text = f"{spec.format(value)} [{spec.format(row[key + '_low'])}, {spec.format(row[key + '_high'])}]"
     return f"{text} {words[row[key + '_verdict']]}" if words else text
@@ -197,11 +196,10 @@ def truth_markdown(frame: pd.DataFrame, cards: dict[str, dict]) -> str:
               "|---|---:|---|---|---|---|---|---|---|---|---|"]
     for _, row in pose.iterrows():
         def trip(key):
-            if not isinstance(row.get(key + "_old"), float) or not math.isfinite(row[key + "_old"]):
+            if pd.isna(row.get(key + "_old")):
                 return "pending"
             return f"{row[key + '_old']:.3f} -> {row[key + '_new']:.3f} ({_change(row, key + '_change')})"
-        images = next((int(row[k]) for k in ("preset_images", "nearest_images")
-                       if isinstance(row.get(k), float) and math.isfinite(row[k])), 0)
+        images = next((int(row[k]) for k in ("preset_images", "nearest_images") if pd.notna(row.get(k))), 0)
         lines.append(f"| {row.rung} | {images} | {trip('preset_none')} | {trip('preset_clean')} | "
                      f"{_change(row, 'preset_gap_old', words=GAP_WORDS)} | "
                      f"{_change(row, 'preset_gap_new', words=GAP_WORDS)} | {_change(row, 'preset_gap_change')} | "

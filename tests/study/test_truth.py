@@ -119,6 +119,7 @@ def test_the_comparison_matches_a_direct_computation(tmp_path):
                                                             - (mse["old"][0] - mse["old"][1]).mean())
     markdown = write_truth_tables(new, [rungs["new"]], old, [rungs["old"]])
     assert "| iss-ladder/r0-50mm | gk-tikhonov |" in markdown and (new / "iss-ladder-truth.csv").is_file()
+    assert "| iss-ladder/r0-50mm | 300 |" in markdown
     assert "pending" not in markdown
 
 

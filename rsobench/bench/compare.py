@@ -81,21 +81,7 @@ def paired_difference(variant: np.ndarray, reference: np.ndarray, replicates: in
     seed : int
         Seed of the draws (the interval is reproducible).
     """
-    variant, reference = np.atleast_2d(variant), np.atleast_2d(reference)
-    if variant.shape[1] != reference.shape[1] or not variant.shape[1]:
-        raise ValueError(f"rows of errors on the same images, got {variant.shape} and {reference.shape}")
-    n = variant.shape[1]
-    rng = np.random.default_rng(seed)
-    weights = rng.multinomial(n, np.full(n, 1 / n), size=replicates) / n            # (B, images)
-    per_seed_v, per_seed_r = weights @ variant.T, weights @ reference.T              # (B, seeds)
-    pick_v = rng.integers(0, variant.shape[0], size=(replicates, variant.shape[0]))
-    pick_r = rng.integers(0, reference.shape[0], size=(replicates, reference.shape[0]))
-    stats = (np.take_along_axis(per_seed_v, pick_v, axis=1).mean(axis=1)
-             - np.take_along_axis(per_seed_r, pick_r, axis=1).mean(axis=1))
-    alpha = (1 - confidence) / 2
-    low, high = np.quantile(stats, [alpha, 1 - alpha])
-    return PairedDifference(float(variant.mean() - reference.mean()), float(low), float(high), n,
-                            variant.shape[0], reference.shape[0])
+    return paired_contrast([variant, reference], (1, -1), replicates, confidence, seed)
 
 
 def paired_contrast(rows: list[np.ndarray], coefficients: tuple[float, ...], replicates: int = REPLICATES,

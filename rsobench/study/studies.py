@@ -26,6 +26,8 @@ Run one with ``rsobench study run NAME`` (:mod:`rsobench.study.engine`).
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from ..errors import SpecError
 from .engine import Sitting, Stage, Study
 from .ladder import LADDER_SPECS, NOMINAL, POSE_SAMPLES, RUNGS, ladder_stages
@@ -164,8 +166,6 @@ def _ladder(sitting: Sitting) -> list[Stage]:
 
 
 def _truth(sitting: Sitting) -> list[Stage]:
-    from pathlib import Path
-
     return truth_stages(sitting, {spec.name: spec for spec in map(_spec, TRUTH_SPECS)},
                         {spec.name: spec for spec in map(_spec, LADDER_SPECS)}, Path(REFERENCE_BOARD))
 

@@ -3,7 +3,7 @@
 ``iss-ladder`` and ``iss-ladder-low`` 1.1.0 are their 1.0.0 with only the sampling changed
 (adaptive sampling, chosen with ``benchmarks/bench_render_noise.py``: the render noise
 after the sharpest PSF well below the sensor's least, the truth's noise a few percent of
-its signal, where 64 fixed samples left 2.1-3.3x and 19-88%). Same rotations, splits,
+its signal, where 64 fixed samples left 2.1-3.3x and 13-55%). Same rotations, splits,
 conditions and seeds, so every test image of 1.1.0 has its twin in 1.0.0.
 
 The study (``rsobench study run ladder-truth``) runs on 1.1.0 what the ladder's verdicts

@@ -45,7 +45,7 @@ FEATURE_BATCH = 32
 class PoseSettings(TrainSettings):
     """A pose run: the backbone, its initial weights, the head's representation, what the
     network sees (:class:`~rsobench.learn.resnet.NetworkInput`: crop, input size,
-    stretch, stem channels), the augmentation (shift, scale, noise) and how many training
+    stretch, stem channels, the object's span it is resampled to), the augmentation (shift, scale, noise) and how many training
     images it learns from (``train_samples``: a nested subset of the train split,
     :func:`~rsobench.dataset.layout.nested_subset`; 0 = all), over the common settings."""
 
@@ -62,6 +62,8 @@ class PoseSettings(TrainSettings):
     scale_jitter: float
     noise_jitter: float
     train_samples: int
+    object_px: float = 0.0          # newer than the first checkpoints: what they ran
+
 
     def validate(self) -> None:
         from .resnet import check_backbone
@@ -94,7 +96,7 @@ class PoseSettings(TrainSettings):
         """What the network sees (:class:`~rsobench.learn.resnet.NetworkInput`)."""
         from .resnet import NetworkInput
 
-        return NetworkInput(self.crop_px, self.input_px, self.stretch, self.channels)
+        return NetworkInput(self.crop_px, self.input_px, self.stretch, self.channels, self.object_px)
 
     @property
     def frozen(self) -> bool:
@@ -114,9 +116,10 @@ def restored_split(folder: Path, recovery: str, recovery_params: dict, split: st
 
 
 def cached_features(net, backbone: str, restored, spec, weights_info: dict, device,
-                    progress: bool) -> np.ndarray:
+                    progress: bool, spans: np.ndarray) -> np.ndarray:
     """(N, F) backbone features of a store entry's images seen as ``spec``
-    (:class:`~rsobench.learn.resnet.NetworkInput`), computed once and kept in the entry."""
+    (:class:`~rsobench.learn.resnet.NetworkInput`; ``spans``: the object's apparent span
+    in each), computed once and kept in the entry."""
     import torch
     from tqdm.auto import tqdm
 
@@ -134,7 +137,8 @@ def cached_features(net, backbone: str, restored, spec, weights_info: dict, devi
     with torch.no_grad():
         for start in tqdm(range(0, len(restored.images), FEATURE_BATCH), desc="features", unit="batch",
                           disable=not progress, dynamic_ncols=True):
-            x = network_input(restored.images[start:start + FEATURE_BATCH], spec).to(device)
+            x = network_input(restored.images[start:start + FEATURE_BATCH], spec,
+                              spans=spans[start:start + FEATURE_BATCH]).to(device)
             chunks.append(net.backbone(x).cpu().numpy())
     features = np.concatenate(chunks).astype(np.float32)
     write_npy(path, features)
@@ -160,13 +164,14 @@ class PoseJob:
         import torch
 
         from ..dataset.layout import ROTATION_COLUMNS, nested_subset
+        from ..methods.pose import apparent_spans
         from .resnet import PoseNet, backbone_weights, stem_weights
 
         self.method, self.settings, self.device = method, settings, device
-        self.manifest, condition, train_rows = split_rows(folder, condition, "train")
+        self.manifest, condition, every_train_row = split_rows(folder, condition, "train")
         _, _, val_rows = split_rows(folder, condition, "val")
-        kept = nested_subset(len(train_rows), settings.train_samples)       # the learning curve's subsets
-        train_rows = train_rows.iloc[kept]
+        kept = nested_subset(len(every_train_row), settings.train_samples)       # the learning curve's subsets
+        train_rows = every_train_row.iloc[kept]
         self.condition = condition
         state, weights_info = backbone_weights(settings.backbone, settings.weights, settings.weights_file)
         train = restored_split(folder, recovery, recovery_params, "train", condition, results, progress, noise)
@@ -187,13 +192,16 @@ class PoseJob:
         self.r_train = torch.tensor(train_rows[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3), dtype=torch.float32)
         self.r_val = torch.tensor(val_rows[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3), dtype=torch.float32)
         self.train_size = len(train_rows)
+        self.spans = apparent_spans(self.manifest, train_rows)       # what the orbit gives, never the label
+        val_spans = apparent_spans(self.manifest, val_rows)
         if settings.frozen:
             for p in self.model.backbone.parameters():
                 p.requires_grad_(False)
             self.trainable = self.model.head
             self.x_train, self.x_val = (
                 torch.from_numpy(cached_features(self.model, settings.backbone, restored, settings.network_input,
-                                                 weights_info, device, progress)) for restored in (train, val))
+                                                 weights_info, device, progress, spans))
+                for restored, spans in ((train, apparent_spans(self.manifest, every_train_row)), (val, val_spans)))
             self.x_train = self.x_train[kept]
         else:
             from ..methods.pose import object_centres
@@ -203,7 +211,7 @@ class PoseJob:
             self.trainable = self.model
             self.train_images = train.images[kept]
             self.centres = object_centres(self.train_images)
-            self.x_val = network_input(val.images, settings.network_input)      # fixed: prepared once
+            self.x_val = network_input(val.images, settings.network_input, spans=val_spans)   # prepared once
 
     def run_dir(self, out: Path, label: str) -> Path:
         return out / self.manifest["dataset_id"] / self.condition / "pose" / self.recovery_label / label
@@ -227,7 +235,7 @@ class PoseJob:
         if settings.noise_jitter:
             noise = settings.noise_jitter * torch.rand(n, generator=generator, dtype=torch.float64).numpy()
         return network_input(self.train_images[index], settings.network_input, self.centres[index], offsets, scales,
-                             noise, generator)
+                             noise, generator, self.spans[index])
 
     def batches(self, generator):
         import torch
@@ -267,7 +275,9 @@ class ResNetPose(TrainedMethod):
     projected back onto SO(3) by SVD; Hartley et al. 2013, "Rotation averaging", IJCV
     103) of the predictions for the crop and for the crop shifted by that many pixels
     left, right, up and down; 0: the crop alone (default: ``baselines/<method>.toml``'s;
-    0 without a crop).
+    0 without a crop). ``object_span_px``: the object's apparent span in the images, which
+    a network trained with ``object_px`` needs (the harness fills it in from the
+    dataset's geometry, :meth:`resolve_params`; on a user's frame, its size over its range).
     """
 
     name = "resnet18-svd"
@@ -275,12 +285,18 @@ class ResNetPose(TrainedMethod):
     description = "ResNet18 from random initialisation, SVD rotation head (CPU defaults)"
 
     def __init__(self, preset: str = "cpu", checkpoint: str | None = None, batch_size: int = 32,
-                 device: str = "auto", tta_shift_px: int | None = None):
+                 device: str = "auto", tta_shift_px: int | None = None, object_span_px: float | None = None):
         from ..methods.registry import baseline_params
         from .resnet import NetworkInput
 
         super().__init__(preset, checkpoint, batch_size, device)
         self.network_input = NetworkInput.of(self.training["settings"])
+        if self.network_input.object_px and object_span_px is None:
+            raise SpecError("object_span_px", None, f"the object's apparent span in pixels (its size over its range): "
+                                                    f"this network sees the object {self.network_input.object_px:g} px "
+                                                    "across (--param object_span_px=SPAN)")
+        self.object_span_px = None if object_span_px is None else check_number("object_span_px", object_span_px,
+                                                                               1.0, 1e5)
         default = baseline_params(self.name).get("tta_shift_px", 0) if self.network_input.crop_px else 0
         shift = default if tta_shift_px is None else tta_shift_px
         check_number("tta_shift_px", shift, 0, self.network_input.crop_px // 4, integer=True)
@@ -293,6 +309,18 @@ class ResNetPose(TrainedMethod):
         from .resnet import PoseNet
 
         return PoseNet(**data["model_config"])
+
+    @classmethod
+    def resolve_params(cls, params: dict, dataset: Path, manifest: dict, condition: str,
+                       recovery: dict | None = None) -> dict:
+        """The default checkpoint (:meth:`TrainedMethod.resolve_params`), and the object's
+        apparent span from the dataset's geometry (the same for every sample of a dataset)."""
+        from ..methods.pose import apparent_spans
+
+        params = super().resolve_params(params, dataset, manifest, condition, recovery)
+        if "object_span_px" in params or not (manifest.get("geometry") or {}).get("object_span_px"):
+            return params
+        return {**params, "object_span_px": float(apparent_spans(manifest)[0])}
 
     @classmethod
     def run_folder(cls, manifest: dict, condition: str, preset: str, recovery: dict | None) -> Path:
@@ -313,10 +341,11 @@ class ResNetPose(TrainedMethod):
             for start in range(0, len(images), self.batch_size):
                 batch = images[start:start + self.batch_size]
                 centres = object_centres(batch) if self.network_input.crop_px else None
+                spans = None if self.object_span_px is None else np.full(len(batch), self.object_span_px)
                 rotations = []
                 for offset in self.tta_offsets:
                     shift = None if centres is None else np.broadcast_to(offset, centres.shape)
-                    x = network_input(batch, self.network_input, centres, shift).to(self.device)
+                    x = network_input(batch, self.network_input, centres, shift, spans=spans).to(self.device)
                     rotations.append(self.model.rotations(self.model(x)).double())
                 mean = rotations[0] if len(rotations) == 1 else roma.special_procrustes(torch.stack(rotations).mean(0))
                 out[start:start + len(batch)] = mean.cpu().numpy()
@@ -330,5 +359,5 @@ class ResNet50Pose(ResNetPose):
     description = "ResNet50 ImageNet features (frozen), head 2048-384-96-9, SVD (the paper's)"
 
     def __init__(self, preset: str = "paper", checkpoint: str | None = None, batch_size: int = 32,
-                 device: str = "auto", tta_shift_px: int | None = None):
-        super().__init__(preset, checkpoint, batch_size, device, tta_shift_px)
+                 device: str = "auto", tta_shift_px: int | None = None, object_span_px: float | None = None):
+        super().__init__(preset, checkpoint, batch_size, device, tta_shift_px, object_span_px)

@@ -10,7 +10,12 @@ What the network sees (:class:`NetworkInput`, :func:`network_input`) is fixed pe
 ``crop_px`` square centred on the object (:func:`rsobench.methods.pose.object_centres`,
 estimated from the image itself; 0 = the whole frame), resampled to ``input_px`` (area
 average; 0 = the crop as is), stretched, as 1 channel or replicated to 3, and normalised
-with the ImageNet mean and std. The default stretch is the square root, because the
+with the ImageNet mean and std. With ``object_px`` the crop follows the object's apparent
+size: each image is taken as if resampled so that the object's span (its size over its
+range, :func:`rsobench.methods.pose.apparent_spans`: what the orbit and the object's
+catalogue size give an observer, never the label) is ``object_px`` pixels, and
+``crop_px`` and the shift are in those pixels; the same object at two ranges then gives
+the same input up to resampling and the photometric scale. The default stretch is the square root, because the
 photometric scale is dim (the object's peak is 0.1-0.8 of full scale, the sky ~3e-3, the
 solar panels' faint parts ~1e-2): it brings them to 0.1-0.9, where ImageNet features
 were learnt, and it is the variance-stabilising transform of photon noise; ``linear``
@@ -114,11 +119,13 @@ class NetworkInput:
     input_px: int = 0
     stretch: str = "sqrt"
     channels: int = 3
+    object_px: float = 0.0
 
     @classmethod
     def of(cls, settings: dict) -> "NetworkInput":
         """From a run's settings (a checkpoint written before a field existed: its default)."""
-        return cls(**{k: settings[k] for k in ("crop_px", "input_px", "stretch", "channels") if k in settings})
+        return cls(**{k: settings[k] for k in ("crop_px", "input_px", "stretch", "channels", "object_px")
+                      if k in settings})
 
     def validate(self) -> None:
         if self.crop_px and self.crop_px < 32:
@@ -129,33 +136,47 @@ class NetworkInput:
             raise SpecError("stretch", self.stretch, f"one of {', '.join(STRETCHES)}")
         if self.channels not in (1, 3):
             raise SpecError("channels", self.channels, "1 or 3 (input channels of the stem)")
+        if not isinstance(self.object_px, (int, float)) or not (self.object_px == 0 or 8 <= self.object_px <= 4096):
+            raise SpecError("object_px", self.object_px, "0 (the crop in the image's pixels) or 8-4096: the object's "
+                                                         "apparent span that every image is resampled to")
+        if self.object_px and not self.crop_px:
+            raise SpecError("object_px", self.object_px, "0 with crop_px = 0 (full frames are not resampled)")
 
 
 def network_input(images: np.ndarray, spec: NetworkInput, centres: np.ndarray | None = None,
                   offsets: np.ndarray | None = None, scales: np.ndarray | None = None,
-                  noise: np.ndarray | None = None, generator=None) -> torch.Tensor:
+                  noise: np.ndarray | None = None, generator=None, spans: np.ndarray | None = None) -> torch.Tensor:
     """(N, H, W) images on the photometric scale -> (N, C, S, S) network inputs.
 
     ``centres`` (N, 2) default to :func:`object_centres` of the images; ``offsets`` (N, 2)
     shift them, ``scales`` (N,) scale the crop's side, and ``noise`` (N,) adds Gaussian
     noise of that many times each image's robust noise level (median absolute deviation
-    of the frame), drawn from ``generator`` (training augmentation).
+    of the frame), drawn from ``generator`` (training augmentation). ``spans`` (N,) are the
+    object's apparent spans in pixels, which a ``spec`` with ``object_px`` needs: the crop's
+    side and the offsets, in pixels of an object ``object_px`` across, become
+    ``spans / object_px`` times larger in the image.
     """
     images = np.asarray(images, dtype=np.float32)
     side = spec.input_px or spec.crop_px
     if spec.crop_px:
+        zoom = np.ones(len(images))
+        if spec.object_px:
+            if spans is None or np.shape(spans) != (len(images),) or not np.all(np.asarray(spans) > 0):
+                raise SpecError("object_span_px", None if spans is None else np.shape(spans),
+                                f"the object's apparent span in pixels, one per image ({len(images)}, positive), for "
+                                f"a network that sees the object {spec.object_px:g} px across")
+            zoom = np.asarray(spans, dtype=np.float64) / spec.object_px
         centres = object_centres(images) if centres is None else centres
-        centres = centres if offsets is None else centres + offsets
-        if scales is None:                  # one size: crop, then resample the batch at once
-            x = torch.from_numpy(centred_crops(images, spec.crop_px, centres))[:, None]
-            if side != spec.crop_px:
-                x = torch.nn.functional.interpolate(x, size=(side, side), mode="area")
-        else:
-            sizes = np.maximum(np.rint(spec.crop_px * np.asarray(scales)).astype(int), 8)
-            x = torch.cat([torch.nn.functional.interpolate(
-                torch.from_numpy(centred_crops(images[k:k + 1], int(size), centres[k:k + 1]))[:, None],
-                size=(side, side), mode="area" if size >= side else "bilinear")
-                for k, size in enumerate(sizes)])
+        centres = centres if offsets is None else centres + zoom[:, None] * offsets
+        sizes = np.maximum(np.rint(spec.crop_px * zoom * (1 if scales is None else np.asarray(scales))), 8).astype(int)
+        x = torch.empty((len(images), 1, side, side), dtype=torch.float32)
+        for size in np.unique(sizes):        # each crop size at once: one size for a dataset's geometry
+            index = np.flatnonzero(sizes == size)
+            crops = torch.from_numpy(centred_crops(images[index], int(size), centres[index]))[:, None]
+            if size != side:
+                crops = torch.nn.functional.interpolate(crops, size=(side, side),
+                                                        mode="area" if size >= side else "bilinear")
+            x[index] = crops
     else:
         x = torch.from_numpy(images)[:, None]
     if noise is not None:

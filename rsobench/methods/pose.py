@@ -33,6 +33,24 @@ def object_centres(images: np.ndarray, threshold_sigma: float = 3.0) -> np.ndarr
     return np.stack([rows, cols], axis=1)
 
 
+def apparent_spans(manifest: dict, rows=None) -> np.ndarray:
+    """The object's apparent span in pixels: its size (the largest face diagonal of its
+    bounding box, the manifest's ``geometry.object_span_px`` at the dataset's range) over
+    each sample's ``range_m``, or the dataset's one value (shape (1,)) without ``rows``.
+
+    What an observer knows without the image's label: the range from the orbit and the
+    object's size from its catalogue entry.
+    """
+    geometry = manifest.get("geometry") or {}
+    if not geometry.get("object_span_px") or not geometry.get("range_m"):
+        raise SpecError("manifest geometry", sorted(geometry), "object_span_px and range_m (a dataset of "
+                                                               "rsobench generate)")
+    span, range_m = float(geometry["object_span_px"]), float(geometry["range_m"])
+    if rows is None or "range_m" not in getattr(rows, "columns", ()):
+        return np.full(1 if rows is None else len(rows), span)
+    return span * range_m / rows["range_m"].to_numpy(np.float64)
+
+
 def centred_crops(images: np.ndarray, size: int, centres: np.ndarray) -> np.ndarray:
     """(N, size, size) squares centred (to the nearest pixel) on ``centres`` (N, 2); where
     a square leaves the frame it is filled with the image's median (the sky)."""

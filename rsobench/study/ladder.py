@@ -433,9 +433,11 @@ def ladder_figure(frame: pd.DataFrame, path: str | Path) -> None:
     save_figure(fig, path)
 
 
-def learning_frame(board: str | Path, rows: dict[str, list[str]], lookup: str) -> pd.DataFrame:
+def learning_frame(board: str | Path, rows: dict[str, list[str]], lookup: str,
+                   described: dict[str, str] | None = None) -> pd.DataFrame:
     """Section 3: one line per row of learned runs (``rows``: row name to its test records,
-    one per seed; ``preset`` first), then ``nearest-train`` (``lookup``, its record). Per
+    one per seed; ``preset`` first; ``described``: what each changes, by default
+    :data:`LOOKUP_ROWS`'), then ``nearest-train`` (``lookup``, its record). Per
     row its budget (samples seen, epochs, minutes a model), the mean over seeds of the mean
     angular error with the std over seeds, the median and the share within 30 degrees of
     the errors pooled over seeds, the paired difference to the lookup on the mean and on the
@@ -452,7 +454,7 @@ def learning_frame(board: str | Path, rows: dict[str, list[str]], lookup: str) -
     ids = shared_images(reference, *found.values())
     lookup_matrix = error_matrix(reference, ids)
     matrices = {name: error_matrix(frames, ids) for name, frames in found.items()}
-    described = {row: what for row, what, _, _ in LOOKUP_ROWS}
+    described = described or {row: what for row, what, _, _ in LOOKUP_ROWS}
     lines = []
     for name, m in matrices.items():
         budgets = [json.loads((board / p).read_text())["checkpoint"]["budget"] for p in rows[name]

@@ -156,29 +156,32 @@ def recipe_markdown(table: pd.DataFrame, title: str, preset: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def recipe_stage(spec, row: str, row_params: dict, seed: int, recovery: str = "none") -> Stage:
-    """Train (or resume) one row and seed in the cache, score it on val and test, and keep
-    both records under ``records/<row>/`` in the board. A row that changes only how the
-    method predicts scores the preset's runs (trained again where the cache lost them)."""
+def recipe_stage(spec, row: str, row_params: dict, seed: int, recovery: str = "none",
+                 condition: str | None = None) -> Stage:
+    """Train (or resume) one row and seed in the cache on ``condition`` (default: the
+    spec's first), score it on val and test, and keep both records under ``records/<row>/``
+    in the board. A row that changes only how the method predicts scores the preset's runs
+    (trained again where the cache lost them)."""
     from ..bench.evaluate import evaluate
     from ..learn.train import changed_settings, train, train_settings
 
     params, epochs, batch_size, at_test = row_settings(row, row_params)
     settings = train_settings(METHOD, params, epochs, batch_size, seed)
     trained_as = "preset" if at_test and not params else row
-    condition = first_condition(spec)
+    condition = condition or first_condition(spec)
     label = method_label(METHOD, {"preset": settings.preset, **changed_settings(METHOD, asdict(settings)), **at_test})
     outputs = tuple(f for split in ("val", "test") for f in record_files(
         spec, condition, "pose", label, recovery_label(recovery), split, folder=row))
 
     def run(sitting: Sitting) -> None:
         folder = sitting.dataset(spec)
-        result = train(METHOD, folder, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
+        result = train(METHOD, folder, condition, params=params, epochs=epochs, batch_size=batch_size, seed=seed,
                        recovery=recovery, out=sitting.checkpoints / trained_as,
                        results=sitting.results / trained_as, device=sitting.device, progress=sitting.progress)
         sitting.note_training(result)
         for split in ("val", "test"):
-            scored = evaluate(METHOD, folder, split=split, recovery=recovery, out=sitting.results / row,
+            scored = evaluate(METHOD, folder, split=split, condition=condition, recovery=recovery,
+                              out=sitting.results / row,
                               params={"checkpoint": str(result.best), **at_test}, progress=sitting.progress)
             sitting.publish_record(scored, row)
 

@@ -19,7 +19,10 @@
   their Monte Carlo noise (``iss-ladder-1.1.0``; :mod:`rsobench.study.truth`), each paired
   against the same row of the ladder's board;
 - ``recipe``: the pose recipe's ablation on ``iss-small-1.0.0`` (:mod:`rsobench.study.recipe`),
-  every row with 3 seeds.
+  every row with 3 seeds;
+- ``ladder-recipe``: rows of the pose recipe toward a preset that has learned
+  (:mod:`rsobench.study.converge`), 3 seeds, on the ladder's nominal rung and its 10 deg
+  pass (``iss-ladder-1.1.0``, ``iss-ladder-low-1.1.0``), each against the lookup.
 
 Run one with ``rsobench study run NAME`` (:mod:`rsobench.study.engine`).
 """
@@ -32,6 +35,7 @@ from ..errors import SpecError
 from .engine import Sitting, Stage, Study
 from .ladder import LADDER_SPECS, NOMINAL, POSE_SAMPLES, RUNGS, ladder_stages
 from .protocols import CLASSICAL, POSE_INPUTS, UNETS
+from .converge import ROWS as CONVERGE_ROWS, TARGETS, converge_stages
 from .recipe import ROWS, recipe_stage, write_recipe_table
 from .truth import REFERENCE_BOARD, TRUTH_SPECS, truth_stages
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
@@ -174,6 +178,10 @@ def _recipe(sitting: Sitting) -> list[Stage]:
     return recipe_stages(sitting.seeds)
 
 
+def _converge(sitting: Sitting) -> list[Stage]:
+    return converge_stages(sitting, {spec.name: spec for spec in map(_spec, TRUTH_SPECS)})
+
+
 STUDIES = {
     "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
                           "recipe on none and on the U-Net's output with nearest-train, random, the tables "
@@ -209,6 +217,12 @@ STUDIES = {
     "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
                               f"it, on {SMALL_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
                     (0, 1, 2), _recipe),
+    "ladder-recipe": Study("ladder-recipe", f"toward a pose preset that has learned: {len(CONVERGE_ROWS)} rows of "
+                                            "resnet18-svd's recipe (budgets, a crop that follows the object's span) "
+                                            f"on {' and '.join(f'{n}/{c}' for n, c in TARGETS)} of "
+                                            f"{' and '.join(TRUTH_SPECS)}, none, 3 seeds, each against nearest-train "
+                                            "on the mean and the median", "leaderboard/ladder-recipe", (0, 1, 2),
+                           _converge, borrows=("leaderboard/ladder-truth",)),
 }
 
 

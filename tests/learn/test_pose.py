@@ -369,3 +369,45 @@ def test_the_clean_oracle_learns_from_and_is_scored_on_the_clean_renders(tiny_da
         restored_images(tiny_dataset, "clean", "test", params={"iterations": 3}, results=results)
     with pytest.raises(SpecError, match="method = 'clean': one of"):
         evaluate("clean", tiny_dataset, out=results, progress=False)
+
+
+def test_the_crop_follows_the_objects_span_from_its_range_not_its_label(tmp_path):
+    """The station rendered at two ranges (650 and 1,300 km: ~58 and ~29 px across): with
+    ``object_px`` the two network inputs agree up to resampling, where the fixed crop
+    shows the far object at half the size. The spans come from the range and the model's
+    size alone (:func:`apparent_spans` reads ``range_m`` and nothing of the label)."""
+    from rsobench.methods.pose import apparent_spans
+    from rsobench.sim.scene import SceneConfig, get_renderer, intrinsics
+
+    euler, images, configs = (0.4, -0.3, 1.1), [], []
+    for range_m in (650e3, 1300e3):
+        config = SceneConfig(model="iss", model_scale=1.0, resolution=(240, 135), pixel_pitch_um=23.2,
+                             focal_length_m=8.0, range_m=range_m, sun_direction_cam=(0.5, -0.4, -0.75), samples=16,
+                             seed=3, exposure=0.5, threads=2)
+        renderer = get_renderer(config, tmp_path / f"{range_m:.0f}")
+        images.append(renderer.render(euler))
+        size = sorted(renderer.model_info()["bbox_size_m"])[-2:]
+        configs.append(config)
+    span_650 = float(np.hypot(*size)) * intrinsics(configs[0])[0, 0] / 650e3
+    manifest = {"geometry": {"object_span_px": span_650, "range_m": 650e3}}
+    rows = pd.DataFrame({"range_m": [650e3, 1300e3]})
+    spans = apparent_spans(manifest, rows)
+    np.testing.assert_allclose(spans, [span_650, span_650 / 2])
+    shuffled = rows.assign(**{c: np.random.default_rng(0).normal(size=2) for c in ROTATION_COLUMNS})
+    np.testing.assert_array_equal(apparent_spans(manifest, shuffled), spans)      # labels change nothing
+    np.testing.assert_array_equal(apparent_spans(manifest), [span_650])           # the dataset's one geometry
+
+    images = np.stack(images)
+    following = network_input(images, NetworkInput(64, 64, "linear", 1, object_px=40.0), spans=spans)[:, 0].numpy()
+    fixed = network_input(images, NetworkInput(64, 64, "linear", 1))[:, 0].numpy()
+
+    def correlation(a, b):
+        a, b = a - a.mean(), b - b.mean()
+        return float((a * b).sum() / np.sqrt((a * a).sum() * (b * b).sum()))
+
+    assert correlation(*following) > 0.9                        # the same input up to resampling
+    assert correlation(*fixed) < correlation(*following) - 0.3
+    with pytest.raises(SpecError, match="object_span_px = None: the object's apparent span"):
+        network_input(images, NetworkInput(64, 64, "linear", 1, object_px=40.0))
+    with pytest.raises(SpecError, match="object_px = 4: 0 .* or 8-4096"):
+        NetworkInput(64, 64, "linear", 1, object_px=4).validate()

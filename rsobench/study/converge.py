@@ -1,0 +1,118 @@
+"""Toward a pose preset that has learned: recipe rows of ``resnet18-svd`` on two ladder rungs.
+
+The ladder's pose preset (a budget of :data:`~rsobench.study.ladder.POSE_SAMPLES` samples)
+loses to the template lookup of its own training split on every rung, and sits near chance
+on the 10 deg pass, where the ~35 px object fills a third of its fixed 96 px crop. The study
+(``rsobench study run ladder-recipe``) trains rows of the recipe (:data:`ROWS`: settings
+over the ``cpu`` preset and a budget of training samples) with 3 seeds on each of
+:data:`TARGETS` (the nominal rung, and the 10 deg pass at ~8 FWHMs of seeing across the
+object), on ``none`` (the degraded images), each scored on val and test as a row of the
+pose recipe (:func:`rsobench.study.recipe.recipe_stage`, records under ``records/<row>/``);
+the ``preset`` row is the ladder's screen (the same stages as ``ladder-truth``'s, copied
+from its board). Per target a table (:func:`write_converge_tables`) puts each row against
+``nearest-train`` on the same test images, on the mean and on the median, and against the
+preset, with its minutes of training a model: the rows a converged preset is chosen from.
+
+Outputs (``leaderboard/ladder-recipe/``): ``<dataset_id>-<condition>-test-converge.{md,csv}``
+per target, ``STUDY.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..files import atomic_write
+from .engine import Sitting, Stage
+from .ladder import POSE_SAMPLES, learning_frame, learning_markdown
+from .recipe import recipe_stage
+from .stages import budget_epochs, control_stage, dataset_stage, pose_stage, record_inputs, report_stage, split_size
+
+# (dataset name, condition): the ladder's nominal rung (~62 px, 24 FWHMs across), and the
+# 10 deg pass under the same night (~35 px, ~8 FWHMs across), where the preset is near chance
+TARGETS = (("iss-ladder", "r0-105mm"), ("iss-ladder-low", "r0-105mm"))
+# the object's span the `span` rows resample every image to: the nominal rung's (62.2 px), so
+# that there the crop is the preset's to 0.3% and on the 10 deg pass the object fills it alike
+SPAN_PX = 62.0
+
+
+@dataclass(frozen=True)
+class Row:
+    """A recipe row: its name, what it changes, its settings over the ``cpu`` preset, its
+    budget of training samples, and the targets (dataset names) it runs on."""
+
+    name: str
+    changes: str
+    params: dict
+    samples: int
+    datasets: tuple[str, ...] = tuple(name for name, _ in TARGETS)
+
+
+ROWS = (
+    Row("preset", f"the ladder's preset ({POSE_SAMPLES:,} samples: the still-learning model)", {}, POSE_SAMPLES),
+    Row("budget-5x", "the preset at 5x its budget", {}, 5 * POSE_SAMPLES),
+    # on the nominal rung the span's crop is the preset's (96 px to 0.3%): the row runs on the 10 deg pass
+    Row("span-5x", f"5x, the crop following the object's span ({SPAN_PX:g} px, from its range)",
+        {"object_px": SPAN_PX}, 5 * POSE_SAMPLES, ("iss-ladder-low",)),
+    Row("span-tight-5x", f"5x, the span's crop at 80 px (1.3 spans, not 1.55) at 64 px",
+        {"object_px": SPAN_PX, "crop_px": 80}, 5 * POSE_SAMPLES),
+)
+
+
+def _stem(spec, condition: str) -> str:
+    return f"{spec.dataset_id}-{condition}-test-converge"
+
+
+def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -> list[Stage]:
+    """Per target (in ``targets`` order, ``specs`` by dataset name): its dataset,
+    ``nearest-train`` on none, then every row with every seed (a row's seeds together, so
+    that a row's comparison is complete before the next row starts); then the tables and
+    the report. A sitting that cannot render the second target's dataset works on the first."""
+    stages, runs, tests, nearest = [], [], {}, {}
+    for name, condition in targets:
+        spec = specs[name]
+        control = control_stage(spec, "nearest-train", "none", condition=condition)
+        target = [control]
+        nearest[name] = next(o for o in control.outputs if o.endswith(".json"))
+        for row in rows:
+            if name not in row.datasets:
+                continue
+            for seed in sitting.seeds:
+                if row.name == "preset":            # the ladder's screen: the stage ladder-truth runs
+                    stage = pose_stage(spec, "none", {}, seed, None, condition, samples=row.samples)
+                else:
+                    epochs = budget_epochs(row.samples, split_size(spec, "train"))
+                    stage = recipe_stage(spec, row.name, {**row.params, "epochs": epochs}, seed)
+                target.append(stage)
+                tests.setdefault(name, {}).setdefault(row.name, []).append(
+                    next(o for o in stage.outputs if "/test/" in o and o.endswith(".json")))
+        stages += [dataset_stage(spec, needed_by=tuple(s.key for s in target)), *target]
+        runs += target
+    inputs = record_inputs(runs)
+    outputs = tuple(f"{_stem(specs[n], c)}.{ext}" for n, c in targets for ext in ("md", "csv"))
+
+    def tables(sitting: Sitting) -> None:
+        for name, condition in targets:
+            sitting.echo(write_converge_tables(sitting.board, specs[name], condition, tests.get(name, {}),
+                                               nearest[name], rows))
+
+    return [*stages, Stage("table/converge", "table", "the recipe table of each target", outputs, tables,
+                                    inputs=inputs),
+            report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")]
+
+
+def write_converge_tables(board: Path, spec, condition: str, tests: dict[str, list[str]], nearest: str,
+                          rows=ROWS) -> str:
+    """``<board>/<dataset_id>-<condition>-test-converge.{md,csv}``: each row of ``tests``
+    (row name to its test records) against ``nearest-train`` (``nearest``) and the preset
+    (:func:`rsobench.study.ladder.learning_frame`); the Markdown, or a line saying what is
+    missing while nothing can be compared yet."""
+    frame = learning_frame(board, tests, nearest, {row.name: row.changes for row in rows})
+    stem = board / _stem(spec, condition)
+    if frame.empty:
+        text = f"### {spec.dataset_id}/{condition}: no records of nearest-train and a row yet\n"
+    else:
+        text = learning_markdown(frame, f"{spec.dataset_id}/{condition}")
+    atomic_write(stem.with_name(stem.name + ".md"), lambda tmp: tmp.write_text(text))
+    atomic_write(stem.with_name(stem.name + ".csv"), lambda tmp: frame.to_csv(tmp, index=False))
+    return text

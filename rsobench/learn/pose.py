@@ -45,8 +45,8 @@ FEATURE_BATCH = 32
 class PoseSettings(TrainSettings):
     """A pose run: the backbone, its initial weights, the head's representation, what the
     network sees (:class:`~rsobench.learn.resnet.NetworkInput`: crop, input size,
-    stretch, stem channels, the object's span it is resampled to), the augmentation (shift, scale, noise) and how many training
-    images it learns from (``train_samples``: a nested subset of the train split,
+    stretch, stem channels, the object's span it is resampled to), the augmentation
+    (shift, scale, noise) and how many training images it learns from (``train_samples``: a nested subset of the train split,
     :func:`~rsobench.dataset.layout.nested_subset`; 0 = all), over the common settings."""
 
     backbone: str
@@ -63,7 +63,6 @@ class PoseSettings(TrainSettings):
     noise_jitter: float
     train_samples: int
     object_px: float = 0.0          # newer than the first checkpoints: what they ran
-
 
     def validate(self) -> None:
         from .resnet import check_backbone

@@ -15,7 +15,7 @@ size: each image is taken as if resampled so that the object's span (its size ov
 range, :func:`rsobench.methods.pose.apparent_spans`: what the orbit and the object's
 catalogue size give an observer, never the label) is ``object_px`` pixels, and
 ``crop_px`` and the shift are in those pixels; the same object at two ranges then gives
-the same input up to resampling and the photometric scale. The default stretch is the square root, because the
+the same input up to resampling. The default stretch is the square root, because the
 photometric scale is dim (the object's peak is 0.1-0.8 of full scale, the sky ~3e-3, the
 solar panels' faint parts ~1e-2): it brings them to 0.1-0.9, where ImageNet features
 were learnt, and it is the variance-stabilising transform of photon noise; ``linear``

@@ -46,8 +46,9 @@ class PoseSettings(TrainSettings):
     """A pose run: the backbone, its initial weights, the head's representation, what the
     network sees (:class:`~rsobench.learn.resnet.NetworkInput`: crop, input size,
     stretch, stem channels, the object's span it is resampled to), the augmentation
-    (shift, scale, noise) and how many training images it learns from (``train_samples``: a nested subset of the train split,
-    :func:`~rsobench.dataset.layout.nested_subset`; 0 = all), over the common settings."""
+    (shift, scale, noise) and how many training images it learns from (``train_samples``:
+    a nested subset of the train split, :func:`~rsobench.dataset.layout.nested_subset`;
+    0 = all), over the common settings."""
 
     backbone: str
     weights: str

@@ -108,24 +108,29 @@ class LadderPlan:
 
 
 def ladder_plan(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = POSE_SAMPLES,
-                unet_epochs: int | None = None, gated: bool = True, lookup: bool = True) -> LadderPlan:
+                unet_epochs: int | None = None, gated: bool = True, lookup: bool = True,
+                pose_params: dict | None = None) -> LadderPlan:
     """The ladder's stages in the order they pay off: datasets; ``nearest-train`` on none
     and clean; the headroom screen (per seed: each dataset's clean model, then each rung's
     ``none`` model); per rung, its U-Nets (trained in the rung's domain, seed 0), its
     recovery rows and, with ``gated``, where its headroom is measured and positive, the pose
     models on its recovery variants; with ``lookup``, the rows of :data:`LOOKUP_ROWS` on the
-    nominal rung. ``specs``: the dataset specs by dataset name (those of ``rungs``)."""
+    nominal rung. ``specs``: the dataset specs by dataset name (those of ``rungs``);
+    ``pose_params``: the pose models' settings over the default preset (``preset`` names
+    another), each trained for ``pose_samples``."""
     seeds = sitting.seeds
     table = {key: Rung(specs[key[0]].dataset_id, key[1]) for key in rungs}
     screen, controls, recovery, gated_stages, blocks = [], [], [], [], []
     clean_pose: dict[str, list[str]] = {}
     for seed in seeds:
         for name, spec in specs.items():
-            stage = pose_stage(spec, CLEAN, {}, seed, None, first_condition(spec), samples=pose_samples)
+            stage = pose_stage(spec, CLEAN, {}, seed, None, first_condition(spec), params=pose_params,
+                               samples=pose_samples)
             screen.append(stage)
             clean_pose.setdefault(name, []).append(_json(stage.outputs))
         for key in rungs:
-            stage = pose_stage(specs[key[0]], "none", {}, seed, None, key[1], samples=pose_samples)
+            stage = pose_stage(specs[key[0]], "none", {}, seed, None, key[1], params=pose_params,
+                               samples=pose_samples)
             screen.append(stage)
             table[key].pose.setdefault("none", []).append(_json(stage.outputs))
     for name, spec in specs.items():
@@ -155,7 +160,8 @@ def ladder_plan(sitting: Sitting, specs: dict, rungs=RUNGS, pose_samples: int = 
             for variant in VARIANTS:
                 params = {"checkpoint": checkpoints[variant]} if variant in UNETS else {}
                 for seed in seeds:
-                    stage = pose_stage(spec, variant, params, seed, None, condition, samples=pose_samples)
+                    stage = pose_stage(spec, variant, params, seed, None, condition, params=pose_params,
+                                       samples=pose_samples)
                     gated_stages.append(stage)
                     block.append(stage)
                     rung.pose.setdefault(variant, []).append(_json(stage.outputs))

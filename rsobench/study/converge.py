@@ -14,7 +14,7 @@ from its board). Per target a table (:func:`write_converge_tables`) puts each ro
 preset, with its minutes of training a model: the rows a converged preset is chosen from.
 
 Outputs (``leaderboard/ladder-recipe/``): ``<dataset_id>-<condition>-test-converge.{md,csv}``
-per target, ``STUDY.md``.
+and ``...-converge-against.csv`` (each row against the row it varies) per target, ``STUDY.md``.
 """
 
 from __future__ import annotations
@@ -22,8 +22,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import pandas as pd
+
+from ..bench.compare import error_matrix, median_difference, paired_difference, shared_images
 from ..files import atomic_write
 from .engine import Sitting, Stage
+from .headroom import load_errors
 from .ladder import POSE_SAMPLES, learning_frame, learning_markdown
 from .recipe import recipe_stage
 from .stages import budget_epochs, control_stage, dataset_stage, pose_stage, record_inputs, report_stage, split_size
@@ -39,23 +43,26 @@ SPAN_PX = 62.0
 @dataclass(frozen=True)
 class Row:
     """A recipe row: its name, what it changes, its settings over the ``cpu`` preset, its
-    budget of training samples, and the targets (dataset names) it runs on."""
+    budget of training samples, the row it varies (``against``: the paired comparison that
+    says what its change is worth) and the targets (dataset names) it runs on."""
 
     name: str
     changes: str
     params: dict
     samples: int
+    against: str | None
     datasets: tuple[str, ...] = tuple(name for name, _ in TARGETS)
 
 
 ROWS = (
-    Row("preset", f"the ladder's preset ({POSE_SAMPLES:,} samples: the still-learning model)", {}, POSE_SAMPLES),
-    Row("budget-5x", "the preset at 5x its budget", {}, 5 * POSE_SAMPLES),
+    Row("preset", f"the ladder's preset ({POSE_SAMPLES:,} samples: the still-learning model)", {}, POSE_SAMPLES,
+        None),
+    Row("budget-5x", "the preset at 5x its budget", {}, 5 * POSE_SAMPLES, "preset"),
     # on the nominal rung the span's crop is the preset's (96 px to 0.3%): the row runs on the 10 deg pass
     Row("span-5x", f"5x, the crop following the object's span ({SPAN_PX:g} px, from its range)",
-        {"object_px": SPAN_PX}, 5 * POSE_SAMPLES, ("iss-ladder-low",)),
+        {"object_px": SPAN_PX}, 5 * POSE_SAMPLES, "budget-5x", ("iss-ladder-low",)),
     Row("span-tight-5x", f"5x, the span's crop at 80 px (1.3 spans, not 1.55) at 64 px",
-        {"object_px": SPAN_PX, "crop_px": 80}, 5 * POSE_SAMPLES),
+        {"object_px": SPAN_PX, "crop_px": 80}, 5 * POSE_SAMPLES, "budget-5x"),
 )
 
 
@@ -89,7 +96,7 @@ def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -
         stages += [dataset_stage(spec, needed_by=tuple(s.key for s in target)), *target]
         runs += target
     inputs = record_inputs(runs)
-    outputs = tuple(f"{_stem(specs[n], c)}.{ext}" for n, c in targets for ext in ("md", "csv"))
+    outputs = tuple(f"{_stem(specs[n], c)}{ext}" for n, c in targets for ext in (".md", ".csv", "-against.csv"))
 
     def tables(sitting: Sitting) -> None:
         for name, condition in targets:
@@ -101,18 +108,55 @@ def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -
             report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")]
 
 
+def against_frame(board: Path, tests: dict[str, list[str]], rows=ROWS) -> pd.DataFrame:
+    """Per row whose records and whose ``against`` row's are in the board: the paired
+    difference of its test angular errors to that row's, on the mean and on the median (the
+    same images, seeds pooled; 95% bootstrap intervals over images and seeds)."""
+    lines = []
+    for row in rows:
+        if row.against is None:
+            continue
+        mine, theirs = (load_errors(board, tests.get(name, []), every=False) for name in (row.name, row.against))
+        if not mine or not theirs:
+            continue
+        ids = shared_images(mine, theirs)
+        line = {"row": row.name, "against": row.against, "seeds": len(mine), "against_seeds": len(theirs)}
+        for statistic, compare in (("mean", paired_difference), ("median", median_difference)):
+            d = compare(error_matrix(mine, ids), error_matrix(theirs, ids))
+            line.update({statistic: d.mean, f"{statistic}_low": d.low, f"{statistic}_high": d.high,
+                         f"{statistic}_verdict": {"helps": "better", "hurts": "worse"}.get(d.verdict, d.verdict)})
+        lines.append(line)
+    return pd.DataFrame(lines)
+
+
+def against_markdown(frame: pd.DataFrame) -> str:
+    lines = ["", "Each row against the row it varies, paired on the same test images (seeds pooled; 95% intervals; "
+             "negative: the row's error is lower).", "",
+             "| Row | Against | Seeds | Row - against (mean) | Row - against (median) |", "|---|---|---:|---|---|"]
+    for _, r in frame.iterrows():
+        cells = [f"{r[s]:+.3f} [{r[s + '_low']:+.3f}, {r[s + '_high']:+.3f}] {r[s + '_verdict']}"
+                 for s in ("mean", "median")]
+        lines.append(f"| {r.row} | {r.against} | {int(r.seeds)} against {int(r.against_seeds)} | {cells[0]} | "
+                     f"{cells[1]} |")
+    return "\n".join(lines) + "\n"
+
+
 def write_converge_tables(board: Path, spec, condition: str, tests: dict[str, list[str]], nearest: str,
                           rows=ROWS) -> str:
     """``<board>/<dataset_id>-<condition>-test-converge.{md,csv}``: each row of ``tests``
     (row name to its test records) against ``nearest-train`` (``nearest``) and the preset
-    (:func:`rsobench.study.ladder.learning_frame`); the Markdown, or a line saying what is
-    missing while nothing can be compared yet."""
+    (:func:`rsobench.study.ladder.learning_frame`), then against the row it varies
+    (:func:`against_frame`, ``...-converge-against.csv``); the Markdown, or a line saying
+    what is missing while nothing can be compared yet."""
     frame = learning_frame(board, tests, nearest, {row.name: row.changes for row in rows})
+    against = against_frame(board, tests, rows)
     stem = board / _stem(spec, condition)
     if frame.empty:
         text = f"### {spec.dataset_id}/{condition}: no records of nearest-train and a row yet\n"
     else:
         text = learning_markdown(frame, f"{spec.dataset_id}/{condition}")
+        text += against_markdown(against) if len(against) else ""
     atomic_write(stem.with_name(stem.name + ".md"), lambda tmp: tmp.write_text(text))
     atomic_write(stem.with_name(stem.name + ".csv"), lambda tmp: frame.to_csv(tmp, index=False))
+    atomic_write(stem.with_name(stem.name + "-against.csv"), lambda tmp: against.to_csv(tmp, index=False))
     return text

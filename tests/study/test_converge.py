@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from rsobench.bench.compare import paired_difference
 from rsobench.dataset.spec import load_spec
 from rsobench.study.converge import ROWS, SPAN_PX, TARGETS, converge_stages, write_converge_tables
 from rsobench.study.engine import Sitting
@@ -95,5 +96,12 @@ def test_the_tables_put_each_row_against_the_lookup_as_a_direct_computation(tmp_
     assert frame.loc["preset", "vs_lookup_mean_verdict"] == "hurts"
     changes = dict((row.name, row.changes) for row in ROWS)
     assert f"| budget-5x | {changes['budget-5x']} | 3 | 200,000 | 50 | 11.0 |" in text
+    against = pd.read_csv(tmp_path / "iss-ladder-1.1.0-r0-105mm-test-converge-against.csv").set_index("row")
+    direct = paired_difference(five, np.stack(matrices["preset"]))
+    assert list(against.index) == ["budget-5x"] and against.loc["budget-5x", "against"] == "preset"
+    assert (against.loc["budget-5x", "mean"], against.loc["budget-5x", "mean_low"]) == pytest.approx(
+        (direct.mean, direct.low))
+    assert against.loc["budget-5x", "median"] == pytest.approx(np.median(five) - np.median(matrices["preset"]))
+    assert "| budget-5x | preset | 3 against 3 | " in text and "better" in text
     empty = write_converge_tables(tmp_path, specs["iss-ladder-low"], "r0-105mm", {}, "records/missing.json")
     assert "no records" in empty

@@ -192,8 +192,8 @@ class PoseJob:
         self.r_train = torch.tensor(train_rows[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3), dtype=torch.float32)
         self.r_val = torch.tensor(val_rows[ROTATION_COLUMNS].to_numpy().reshape(-1, 3, 3), dtype=torch.float32)
         self.train_size = len(train_rows)
-        self.spans = apparent_spans(self.manifest, train_rows)       # what the orbit gives, never the label
-        val_spans = apparent_spans(self.manifest, val_rows)
+        every_span = apparent_spans(self.manifest, every_train_row)     # what the orbit gives, never the label
+        self.spans, val_spans = every_span[kept], apparent_spans(self.manifest, val_rows)
         if settings.frozen:
             for p in self.model.backbone.parameters():
                 p.requires_grad_(False)
@@ -201,7 +201,7 @@ class PoseJob:
             self.x_train, self.x_val = (
                 torch.from_numpy(cached_features(self.model, settings.backbone, restored, settings.network_input,
                                                  weights_info, device, progress, spans))
-                for restored, spans in ((train, apparent_spans(self.manifest, every_train_row)), (val, val_spans)))
+                for restored, spans in ((train, every_span), (val, val_spans)))
             self.x_train = self.x_train[kept]
         else:
             from ..methods.pose import object_centres

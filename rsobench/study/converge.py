@@ -61,7 +61,7 @@ ROWS = (
     # on the nominal rung the span's crop is the preset's (96 px to 0.3%): the row runs on the 10 deg pass
     Row("span-5x", f"5x, the crop following the object's span ({SPAN_PX:g} px, from its range)",
         {"object_px": SPAN_PX}, 5 * POSE_SAMPLES, "budget-5x", ("iss-ladder-low",)),
-    Row("span-tight-5x", f"5x, the span's crop at 80 px (1.3 spans, not 1.55) at 64 px",
+    Row("span-tight-5x", "5x, the span's crop at 80 px (1.3 spans, not 1.55) at 64 px",
         {"object_px": SPAN_PX, "crop_px": 80}, 5 * POSE_SAMPLES, "budget-5x"),
 )
 
@@ -89,7 +89,8 @@ def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -
                     stage = pose_stage(spec, "none", {}, seed, None, condition, samples=row.samples)
                 else:
                     epochs = budget_epochs(row.samples, split_size(spec, "train"))
-                    stage = recipe_stage(spec, row.name, {**row.params, "epochs": epochs}, seed)
+                    stage = recipe_stage(spec, row.name, {**row.params, "epochs": epochs}, seed,
+                                         condition=condition)
                 target.append(stage)
                 tests.setdefault(name, {}).setdefault(row.name, []).append(
                     next(o for o in stage.outputs if "/test/" in o and o.endswith(".json")))
@@ -103,9 +104,8 @@ def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -
             sitting.echo(write_converge_tables(sitting.board, specs[name], condition, tests.get(name, {}),
                                                nearest[name], rows))
 
-    return [*stages, Stage("table/converge", "table", "the recipe table of each target", outputs, tables,
-                                    inputs=inputs),
-            report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")]
+    table = Stage("table/converge", "table", "the recipe table of each target", outputs, tables, inputs=inputs)
+    return [*stages, table, report_stage(inputs, lambda s: f"rsobench study run {s.study.name}")]
 
 
 def against_frame(board: Path, tests: dict[str, list[str]], rows=ROWS) -> pd.DataFrame:

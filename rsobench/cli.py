@@ -23,10 +23,11 @@ def _generate(args) -> int:
 
     spec = load_spec(find_spec(args.spec))
     result = generate(spec, out=args.out, workers=args.workers, scheduler=args.scheduler,
-                      chunk_size=args.chunk_size, progress=not args.no_progress)
+                      chunk_size=args.chunk_size, progress=not args.no_progress, archive=args.archive)
     shared = f"{result.shared} given the render of a duplicate rotation, " if result.shared else ""
+    restored = f" ({result.restored} from the archive)" if result.restored else ""
     print(f"dataset: {result.folder}  ({result.samples} samples: {result.rendered} rendered, {shared}"
-          f"{result.reused} reused, {result.seconds:.1f} s)")
+          f"{result.reused} reused{restored}, {result.seconds:.1f} s)")
     print(dataset_card(result.folder))
     return 0
 
@@ -369,6 +370,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="worker processes of the local dask cluster (each keeps one Blender scene)")
     gen.add_argument("--scheduler", default=None, help="address of an existing dask scheduler (tcp://host:port)")
     gen.add_argument("--chunk-size", type=int, default=None, help="frames per task (default: automatic)")
+    gen.add_argument("--archive", default=None, metavar="DIR",
+                     help="a render archive (blocks of clean renders that can be committed): restore the renders "
+                          "it holds first, pack every complete block into it as it completes")
     gen.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     gen.set_defaults(run=_generate)
 

@@ -41,6 +41,7 @@ from ..sim.kernel import read_psf_kernel
 from ..sim.scene import R_CAM_WORLD, SceneConfig
 from ..sim.stars import simulate_star_frames
 from .cluster import chunked, cpu_count, dask_client, run_chunks
+from .archive import RenderArchive
 from .croissant import CROISSANT_FILE, write_croissant
 from .datasheet import DATASHEET_FILE, write_datasheet
 from .exr import read_exr
@@ -83,6 +84,7 @@ class GenerateResult:
     seconds: float
     counts: dict
     shared: int = 0            # samples given the render of another with their rotation (render.duplicates)
+    restored: int = 0          # renders taken from the render archive (counted in ``reused`` too)
 
 
 def dataset_folder(spec: DatasetSpec, out: str | Path) -> Path:
@@ -219,7 +221,8 @@ def claim_folder(folder: Path, spec: DatasetSpec) -> None:
 
 
 def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, scheduler: str | None = None,
-             chunk_size: int | None = None, progress: bool = True) -> GenerateResult:
+             chunk_size: int | None = None, progress: bool = True, archive: str | Path | None = None,
+             pack: bool = True) -> GenerateResult:
     """Make a spec's dataset in ``<out>/<name>-<version>``, resuming finished work.
 
     Parameters
@@ -236,6 +239,12 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
         Frames per task (default: about 20 tasks per worker, at most 16 frames each).
     progress : bool
         Show progress bars.
+    archive : path, optional
+        A render archive's folder (:mod:`rsobench.dataset.archive`): the renders it holds are
+        restored before any is rendered, and (with ``pack``) every block of renders that is
+        complete is packed into it, as soon as it is.
+    pack : bool
+        Pack complete blocks into ``archive`` (False: only restore from it).
     """
     start = time.perf_counter()
     if workers < 1:
@@ -246,6 +255,11 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     _remove_partial_files(folder)
     table = sample_table(spec, obs)
     samples = table.drop_duplicates("sample_id")
+    renders = None if archive is None else RenderArchive(archive, spec.dataset_id, spec.render_sha256(),
+                                                          samples.sample_id)
+    restored = renders.restore(folder) if renders is not None else 0
+    pack_blocks = (lambda: renders.pack(folder)) if renders is not None and pack else (lambda: None)
+    pack_blocks()
     manifest_path = folder / MANIFEST_FILE
     missing = [p for p in (*samples.clean_path, *table.degraded_path) if not (folder / p).exists()]
     if not missing and manifest_path.exists():
@@ -270,12 +284,13 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
             for c in spec.conditions}
     with dask_client(workers, scheduler) as client:
         if todo:
-            with FrameStore(folder, tuple(jobs.values()), groups) as store:
+            with FrameStore(folder, tuple(jobs.values()), groups, on_stored=pack_blocks) as store:
                 models = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
                                     description=f"render {spec.dataset_id}", unit="frame", total=len(groups),
                                     initial=len(groups) - len(todo), progress=progress,
                                     on_result=lambda result: store.submit(result["frames"]) or result["model"])
             model = models[0]
+            pack_blocks()
         else:
             model = client.submit(scene_info, config, pure=False).result()
         add_noise_sigma(table, spec, folder)
@@ -299,7 +314,7 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     manifest["files"] = dict(sorted({**manifest["files"], **docs}.items()))    # hashed like every other file
     write_json(manifest_path, manifest)
     return GenerateResult(folder, len(samples), len(todo), done_before, time.perf_counter() - start, counts,
-                          shared)
+                          shared, restored)
 
 
 def render_groups(samples: pd.DataFrame, duplicates: str) -> dict[int, list[int]]:

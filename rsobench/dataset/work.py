@@ -12,6 +12,7 @@ from __future__ import annotations
 import functools
 import os
 import tempfile
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,12 +124,16 @@ class FrameStore:
     when the block ends by an exception (Ctrl-C), so that what was rendered is kept.
     ``groups`` (``{sample id: sample ids}``, :func:`rsobench.dataset.generate.render_groups`)
     names the samples that a render's file is also given to (hard links) and degraded for.
+    ``on_stored`` is called (on the same thread) after each batch is written: the render
+    archive packs the blocks that batch completed (:mod:`rsobench.dataset.archive`).
     """
 
-    def __init__(self, folder: str | Path, jobs: tuple[DegradeJob, ...], groups: dict[int, list[int]] | None = None):
+    def __init__(self, folder: str | Path, jobs: tuple[DegradeJob, ...], groups: dict[int, list[int]] | None = None,
+                 on_stored: Callable[[], object] | None = None):
         self.folder = Path(folder)
         self.jobs = jobs
         self.groups = groups or {}
+        self.on_stored = on_stored
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rsobench-store",
                                         initializer=_lowest_priority)
         self._futures: list[Future] = []
@@ -152,6 +157,8 @@ class FrameStore:
             for start in range(0, len(todo), DEGRADE_BATCH):
                 batch = todo[start:start + DEGRADE_BATCH]
                 degrade_images([s for s, _ in batch], np.stack([image for _, image in batch]), job)
+        if self.on_stored is not None:
+            self.on_stored()
 
     def __enter__(self) -> "FrameStore":
         return self

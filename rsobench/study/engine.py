@@ -43,11 +43,12 @@ import json
 import os
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Callable
 
+from ..dataset.archive import archived_frames
 from ..errors import DatasetError, SpecError
 from ..files import canonical_sha256, copy_file, sha256_file, write_json
 
@@ -56,6 +57,7 @@ LEDGER_FILE = "study.json"
 CACHE_ENV = "RSOBENCH_CACHE"
 DEFAULT_CACHE = Path("~/.cache/rsobench")
 DATASET_CARDS = "datasets"
+RENDERS = "renders"            # the board's render archives (Study.render_archives)
 # Seconds per unit on 2 CPU cores of the development machine, for estimates until the
 # board holds measured rates: frames of `generate` at 64 spp (bench_generate: 4.04
 # frames/s) and their degradation; images of each recovery method on iss-small's test
@@ -141,7 +143,11 @@ class Study:
     seeds and the device), its default board and seeds, and a description. ``borrows``:
     the boards of other studies (paths as ``board`` gives them) whose outputs this study's
     stages may copy instead of running: a pending stage whose every output one of them holds,
-    and passes its checks, is copied from there."""
+    and passes its checks, is copied from there. ``render_archives``: the board keeps the
+    clean renders of every dataset the study generates, in blocks committed as they fill
+    (``renders/<dataset id>/``, :mod:`rsobench.dataset.archive`), for datasets that take
+    longer to render than a sitting lasts; a sitting on a new machine restores them, and a
+    study that borrows the board restores from it too."""
 
     name: str
     description: str
@@ -149,6 +155,7 @@ class Study:
     seeds: tuple[int, ...]
     stages: Callable[["Sitting"], list[Stage]]
     borrows: tuple[str, ...] = ()
+    render_archives: bool = False       # the board keeps a render archive of each dataset it generates
 
 
 @dataclass
@@ -192,6 +199,17 @@ class Sitting:
         base = {"data": self.data, "results": self.results}.get(root) if sep and pattern else None
         return base is not None and base.is_dir() and next(base.glob(pattern), None) is not None
 
+    def render_archive(self, dataset_id: str) -> tuple[Path | None, bool]:
+        """Where a dataset's render archive is, and whether this sitting packs into it: the
+        board's own (``renders/<dataset id>``) where the study keeps archives or the board has
+        one, else a borrowed board's that exists (restored from, never written), else none."""
+        own = self.board / RENDERS / dataset_id
+        if self.study.render_archives or archived_frames(own):
+            return own, True
+        borrowed = next((b / RENDERS / dataset_id for b in self.borrows if archived_frames(b / RENDERS / dataset_id)),
+                        None)
+        return borrowed, False
+
     def dataset(self, spec) -> Path:
         """The folder of ``spec``'s dataset in the cache, generated first where it is not
         there (it says so). A regenerated dataset is checked against the board's card of it
@@ -201,12 +219,18 @@ class Sitting:
         from ..dataset.generate import dataset_folder, generate
 
         folder = dataset_folder(spec, self.data)
-        if (folder / "manifest.json").is_file():
+        archive, pack = self.render_archive(spec.dataset_id)
+        complete = (folder / "manifest.json").is_file()
+        if complete and not pack:
             return folder
-        self.echo(f"    {spec.dataset_id} is not in the cache ({self.data}): generating it (the same spec gives "
-                  "the same bytes)")
+        if not complete:
+            held = f", {archived_frames(archive):,} of its renders from {archive}" if archive else ""
+            self.echo(f"    {spec.dataset_id} is not in the cache ({self.data}): generating it (the same spec gives "
+                      f"the same bytes{held})")
         t0 = time.perf_counter()
-        generate(spec, out=self.data, progress=self.progress)
+        generate(spec, out=self.data, progress=self.progress, archive=archive, pack=pack)
+        if complete:
+            return folder
         self.regenerated[spec.dataset_id] = time.perf_counter() - t0
         card = self.board / DATASET_CARDS / f"{spec.dataset_id}.json"
         if card.is_file():
@@ -439,6 +463,28 @@ def _compare(path: Path, found: dict, expect: dict) -> None:
                                                                "file: restore it from git, or choose another --board)")
 
 
+def without_archived_renders(stages: list[Stage], sitting: Sitting) -> list[Stage]:
+    """The stages with the renders that a render archive holds taken out of their sizes
+    (a dataset stage's, a preparation's that generates a dataset): restoring them takes
+    seconds, so the estimates count only the frames still to render."""
+    def left(dataset_id: str, units: int) -> int:
+        archive, _ = sitting.render_archive(dataset_id)
+        return max(0, units - archived_frames(archive)) if archive is not None else units
+
+    out = []
+    for stage in stages:
+        changes = {}
+        if stage.kind == "dataset" and stage.rate.startswith("render"):
+            changes["units"] = left(stage.key.removeprefix("dataset/"), stage.units)
+        prepare = tuple((key, left(key[len("data:"):].split("/")[0], units) if key.startswith("data:") and
+                         key.endswith("/manifest.json") and rate.startswith("render") else units, rate)
+                        for key, units, rate in stage.prepare)
+        if prepare != stage.prepare:
+            changes["prepare"] = prepare
+        out.append(replace(stage, **changes) if changes else stage)
+    return out
+
+
 def inputs_sha256(board: Path, stage: Stage) -> str | None:
     """The fingerprint of the board files a table or report stage is built from."""
     if not stage.inputs:
@@ -448,7 +494,7 @@ def inputs_sha256(board: Path, stage: Stage) -> str | None:
 
 def plan(study: Study, sitting: Sitting, stages: list[Stage] | None = None) -> list[Status]:
     """Every stage of the study with its status in ``sitting.board``."""
-    stages = study.stages(sitting) if stages is None else stages
+    stages = without_archived_renders(study.stages(sitting) if stages is None else stages, sitting)
     keys = [s.key for s in stages]
     if len(set(keys)) != len(keys):
         raise SpecError(f"study {study.name}", sorted(k for k in keys if keys.count(k) > 1)[0], "unique stage keys")

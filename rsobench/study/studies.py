@@ -212,8 +212,9 @@ STUDIES = {
                                           f"seeds, nearest-train on both) and every recovery row on "
                                           f"{' and '.join(TRUTH_SPECS)} (the renders sampled where their noise "
                                           f"is), each paired against the same row of {REFERENCE_BOARD}/ (1.0.0, 64 "
-                                          "spp) on the same test rotations", "leaderboard/ladder-truth", (0, 1, 2),
-                          _truth),
+                                          "spp) on the same test rotations; the board keeps their renders "
+                                          "(renders/)", "leaderboard/ladder-truth", (0, 1, 2),
+                          _truth, render_archives=True),
     "recipe": Study("recipe", f"the pose recipe: resnet18-svd's cpu preset and {len(ROWS) - 1} rows that each change "
                               f"it, on {SMALL_SPEC} none, 3 seeds, scored on val and test", "leaderboard/recipe",
                     (0, 1, 2), _recipe),

@@ -375,3 +375,36 @@ def test_tables_leaves_a_table_whose_records_are_not_in_the_board_as_it_is(tmp_p
     assert (tmp_path / "kept.md").read_text() == "the committed table"
     assert "table kept: not rebuilt, its outputs left as they are (none of its 1 inputs is in" in out
     assert (tmp_path / "rebuilt.md").read_text() == "1 rows" and "1 table and report stages rebuilt" in out
+
+
+def test_a_board_that_keeps_renders_packs_them_and_a_new_machine_restores_them(tiny_dataset, tmp_path):
+    from dataclasses import replace
+
+    from rsobench.dataset.spec import find_spec, load_spec
+    from rsobench.study.stages import dataset_stage, restore_stage
+
+    spec = load_spec(find_spec("iss-tiny"))
+    keeping = replace(get_study("tiny"), render_archives=True)
+    board, first_cache = tmp_path / "board", tmp_path / "cache"
+    shutil.copytree(tiny_dataset, first_cache / "data" / tiny_dataset.name)      # made before the board kept renders
+    first = Sitting(keeping, board, first_cache, (0,), "cpu", progress=False, echo=lambda _: None)
+    first.dataset(spec)
+    archive = board / engine.RENDERS / spec.dataset_id
+    assert engine.archived_frames(archive) == 32 and first.render_archive(spec.dataset_id) == (archive, True)
+
+    lines: list[str] = []
+    new_cache = tmp_path / "new-cache"
+    shutil.copytree(tiny_dataset.parent / ".cache", new_cache / "data" / ".cache")   # the star frames and ePSF
+    second = Sitting(keeping, board, new_cache, (0,), "cpu", progress=False, echo=lines.append)
+    stages = engine.without_archived_renders([dataset_stage(spec, ("x",)), restore_stage(spec, "gk-tikhonov")], second)
+    assert stages[0].units == 0 and stages[1].prepare[0][1] == 0            # nothing left to render: estimated so
+    folder = second.dataset(spec)
+    assert any("32 of its renders from" in line for line in lines)
+    assert engine.dataset_card(folder)["files_sha256"] == engine.dataset_card(tiny_dataset)["files_sha256"]
+
+    borrower = replace(get_study("tiny"), name="borrower")
+    third = Sitting(borrower, tmp_path / "other-board", tmp_path / "third-cache", (0,), "cpu", progress=False,
+                    echo=lambda _: None, borrows=(board,))
+    assert third.render_archive(spec.dataset_id) == (archive, False)        # restored from, never written
+    assert Sitting(borrower, tmp_path / "other-board", tmp_path / "c", (0,)).render_archive(spec.dataset_id) == \
+        (None, False)

@@ -6,15 +6,14 @@ The renders are the one part of a dataset that is expensive to make (a ladder sp
 the object covers a few hundred to a few thousand pixels of a ZIP-compressed EXR). The
 PSFs, the degradation, the index and the manifest follow from the spec and the renders in
 minutes. A study whose datasets take longer to render than a sitting lasts keeps an archive
-in its board (``renders/<dataset id>/``): the generator packs every block of
-:data:`BLOCK` sample ids whose renders are all made as soon as they are, and a generator
-on another machine restores what the archive holds before it renders the rest.
+in its board (``renders/<dataset id>/``): the generator packs every :data:`BLOCK` renders
+into a block as soon as they are made, and a generator on another machine restores what
+the archive holds before it renders the rest.
 
-An archive folder holds ``clean-<first>-<last>.tar`` (plain tar; members are the block's
-``clean/<sample id>.exr`` files, with fixed metadata so the same renders give the same
-bytes) and ``index.json``: the dataset id, its ``render_sha256`` (what the renders depend
-on: only a spec with the same one restores from it), the block size and each block's
-sha256, checked before a block is restored.
+An archive folder holds ``clean-<n>.tar`` (plain tar of ``clean/<sample id>.exr`` files,
+with fixed metadata) and ``index.json``: the dataset id, its ``render_sha256`` (what the
+renders depend on: only a spec with the same one restores from it), the block size and
+each block's sample ids and sha256, checked before a block is restored.
 """
 
 from __future__ import annotations
@@ -29,7 +28,7 @@ from ..errors import DatasetError
 from ..files import atomic_write, sha256_file, write_json
 from .layout import clean_relpath
 
-BLOCK = 500                 # sample ids per tar: ~1-3 MB, committed as each fills
+BLOCK = 500                 # renders per tar: ~1-3 MB, committed as each fills
 INDEX = "index.json"
 SCHEMA = 1
 
@@ -45,9 +44,9 @@ class RenderArchive:
         The dataset's id and :meth:`rsobench.dataset.spec.DatasetSpec.render_sha256`; an
         existing archive of other renders is refused.
     sample_ids : iterable of int
-        Every sample id of the dataset (the blocks are ranges of them).
+        Every sample id of the dataset.
     block : int
-        Sample ids per tar (an existing archive keeps its own).
+        Renders per tar (an existing archive keeps its own).
     """
 
     def __init__(self, folder: str | Path, dataset_id: str, render_sha256: str, sample_ids: Iterable[int],
@@ -68,51 +67,54 @@ class RenderArchive:
     def block(self) -> int:
         return int(self.index["block"])
 
-    def blocks(self) -> dict[str, list[int]]:
-        """``{tar name: its sample ids}`` for every block of the dataset."""
-        out: dict[str, list[int]] = {}
-        for i in self.ids:
-            first = i // self.block * self.block
-            out.setdefault(f"clean-{first:06d}-{first + self.block - 1:06d}.tar", []).append(i)
-        return out
+    def archived(self) -> set[int]:
+        """The sample ids whose renders the archive holds."""
+        return {i for entry in self.index["blocks"].values() for i in entry["ids"]}
 
     def pack(self, dataset: str | Path) -> list[str]:
-        """Write every block not yet in the archive whose renders are all in ``dataset``;
-        return the names of the blocks written. Each tar and then the index are written to a
-        temporary name and renamed, so a killed run leaves the archive as it was."""
+        """Pack the renders in ``dataset`` that the archive lacks, :attr:`block` to a tar, in
+        the order of their sample ids, as soon as that many are there (the rest once every
+        render is); return the names of the tars written. The renders arrive in no fixed
+        order (the cluster finishes chunks as it can), so a block is the next ``block`` of
+        them, whatever their ids. Each tar and then the index are written to a temporary name
+        and renamed: a killed run leaves the archive as it was."""
         dataset = Path(dataset)
+        archived = self.archived()
+        waiting = [i for i in self.ids if i not in archived]
+        present = [i for i in waiting if (dataset / clean_relpath(i)).is_file()]
         written = []
-        for name, ids in self.blocks().items():
-            if name in self.index["blocks"] or not all((dataset / clean_relpath(i)).is_file() for i in ids):
-                continue
+        while len(present) >= self.block or (present and len(present) == len(waiting)):
+            ids, present = present[:self.block], present[self.block:]
+            waiting = [i for i in waiting if i not in set(ids)]
+            name = f"clean-{len(self.index['blocks']) + 1:03d}.tar"
             atomic_write(self.folder / name, lambda tmp, ids=ids: _write_tar(tmp, dataset, ids))
-            self.index["blocks"][name] = {"sha256": sha256_file(self.folder / name), "frames": len(ids)}
-            self.index["blocks"] = dict(sorted(self.index["blocks"].items()))
+            self.index["blocks"][name] = {"sha256": sha256_file(self.folder / name), "frames": len(ids), "ids": ids}
             write_json(self.folder / INDEX, self.index)
             written.append(name)
         return written
 
     def restore(self, dataset: str | Path) -> int:
         """Put every render the archive holds and ``dataset`` lacks into ``dataset`` (each
-        block checked against the sha256 in the index first); return the renders restored."""
+        tar checked against the sha256 in the index first); return the renders restored."""
         dataset = Path(dataset)
         restored = 0
-        for name, ids in self.blocks().items():
-            if name not in self.index["blocks"] or all((dataset / clean_relpath(i)).is_file() for i in ids):
+        for name, entry in self.index["blocks"].items():
+            ids = entry["ids"]
+            if all((dataset / clean_relpath(i)).is_file() for i in ids):
                 continue
             path = self.folder / name
-            expected = self.index["blocks"][name]["sha256"]
             found = sha256_file(path) if path.is_file() else "missing"
-            if found != expected:
-                raise DatasetError(f"{path}: sha256 = {found!r}, where {self.folder / INDEX} records {expected!r}; "
-                                   "restore the block from git, or delete it and its entry in the index to render "
-                                   "those frames again")
+            if found != entry["sha256"]:
+                raise DatasetError(f"{path}: sha256 = {found!r}, where {self.folder / INDEX} records "
+                                   f"{entry['sha256']!r}; restore the block from git, or delete it and its entry in "
+                                   "the index to render those frames again")
             expected_names = {clean_relpath(i) for i in ids}
             with tarfile.open(path) as tar:
                 for member in tar.getmembers():
                     if member.name not in expected_names or not member.isfile():
                         raise DatasetError(f"{path}: member {member.name!r} is not a render of this block "
-                                           f"(clean/<sample id>.exr for sample ids {ids[0]} to {ids[-1]})")
+                                           f"(clean/<sample id>.exr for the {len(ids)} sample ids of its entry in "
+                                           f"{INDEX})")
                     target = dataset / member.name
                     if target.is_file():
                         continue
@@ -136,7 +138,7 @@ def archived_frames(folder: str | Path) -> int:
 
 def _write_tar(path: Path, dataset: Path, ids: list[int]) -> None:
     """A tar of the renders of ``ids`` with fixed metadata (owner, mode, time): the same
-    renders give the same bytes, so git stores a re-packed block once."""
+    renders give the same bytes."""
     with tarfile.open(path, "w", format=tarfile.USTAR_FORMAT) as tar:
         for i in ids:
             relative = clean_relpath(i)

@@ -38,26 +38,32 @@ def test_generate_packs_as_it_renders_and_a_new_machine_restores_instead_of_rend
     assert verify(again.folder) == []
 
 
-def test_only_complete_blocks_are_packed_and_the_bytes_repeat(tiny_spec, tiny_copy, tmp_path):
-    (tiny_copy / clean_relpath(3)).unlink()
-    archive = archive_of(tiny_spec, tiny_copy)
-    written = archive.pack(tiny_copy)
-    assert written == ["clean-000008-000015.tar", "clean-000016-000023.tar", "clean-000024-000031.tar"]
-    assert archive.frames() == 24
-    assert archive.pack(tiny_copy) == []                    # nothing new: nothing written
-    other = RenderArchive(tmp_path / "other", tiny_spec.dataset_id, tiny_spec.render_sha256(), range(32), block=8)
-    other.pack(tiny_copy)
-    for name in written:
-        assert (other.folder / name).read_bytes() == (archive.folder / name).read_bytes()
+def test_a_block_is_packed_once_it_is_full_and_the_rest_once_every_render_is_there(tiny_spec, tiny_copy, tmp_path):
+    kept = tmp_path / "kept.exr"
+    (tiny_copy / clean_relpath(3)).rename(kept)
+    archive = archive_of(tiny_spec, tiny_copy, block=10)
+    assert archive.pack(tiny_copy) == ["clean-001.tar", "clean-002.tar", "clean-003.tar"]
+    assert archive.frames() == 30 and 3 not in archive.archived()
+    assert archive.pack(tiny_copy) == []                    # one waiting render: not a block, not the last
+    kept.rename(tiny_copy / clean_relpath(3))
+    assert archive.pack(tiny_copy) == ["clean-004.tar"]
+    assert archive.archived() == set(range(32))
+    with tarfile.open(archive.folder / "clean-001.tar") as tar:
+        assert tar.getnames() == [clean_relpath(i) for i in (0, 1, 2, 4, 5, 6, 7, 8, 9, 10)]
+    twins = [RenderArchive(tmp_path / name, tiny_spec.dataset_id, tiny_spec.render_sha256(), range(32), block=10)
+             for name in ("one", "two")]
+    assert [twin.pack(tiny_copy) for twin in twins] == [[f"clean-00{n}.tar" for n in (1, 2, 3, 4)]] * 2
+    one, two = ((twin.folder / "clean-002.tar").read_bytes() for twin in twins)
+    assert one == two                                       # the same renders give the same bytes
 
 
 def test_a_block_that_differs_from_its_index_is_refused(tiny_spec, tiny_copy):
     archive = archive_of(tiny_spec, tiny_copy)
     archive.pack(tiny_copy)
-    block = archive.folder / "clean-000000-000007.tar"
+    block = archive.folder / "clean-001.tar"
     block.write_bytes(block.read_bytes()[:-512])
     (tiny_copy / clean_relpath(2)).unlink()
-    with pytest.raises(DatasetError, match=r"clean-000000-000007\.tar: sha256 = '[0-9a-f]{64}', where .*index\.json "
+    with pytest.raises(DatasetError, match=r"clean-001\.tar: sha256 = '[0-9a-f]{64}', where .*index\.json "
                                            r"records"):
         archive_of(tiny_spec, tiny_copy).restore(tiny_copy)
     assert not (tiny_copy / clean_relpath(2)).exists()
@@ -66,7 +72,7 @@ def test_a_block_that_differs_from_its_index_is_refused(tiny_spec, tiny_copy):
 def test_a_member_that_is_not_a_render_of_its_block_is_refused(tiny_spec, tiny_copy):
     archive = archive_of(tiny_spec, tiny_copy)
     archive.pack(tiny_copy)
-    block = archive.folder / "clean-000000-000007.tar"
+    block = archive.folder / "clean-001.tar"
     with tarfile.open(block, "w") as tar:
         info = tarfile.TarInfo("../escape.exr")
         info.size = 4

@@ -282,10 +282,12 @@ def ladder_frame(board: str | Path, rungs: list[Rung]) -> pd.DataFrame:
                 g = gap_closed(matrices["none"], matrices[variant], matrices[CLEAN])
                 d = paired_difference(matrices[variant], matrices["none"])
                 row.update({f"{variant}_gap": g.share, f"{variant}_gap_low": g.low, f"{variant}_gap_high": g.high,
-                            f"{variant}_vs_none": d.mean, f"{variant}_vs_none_verdict": d.verdict})
+                            f"{variant}_vs_none": d.mean, f"{variant}_vs_none_low": d.low,
+                            f"{variant}_vs_none_high": d.high, f"{variant}_vs_none_verdict": d.verdict})
             else:
                 row.update({f"{variant}_gap": math.nan, f"{variant}_gap_low": math.nan,
                             f"{variant}_gap_high": math.nan, f"{variant}_vs_none": math.nan,
+                            f"{variant}_vs_none_low": math.nan, f"{variant}_vs_none_high": math.nan,
                             f"{variant}_vs_none_verdict": "-"})
         for method in RECOVERY_ROWS:
             metrics = _recovery_metrics(board, rung.recovery.get(method))

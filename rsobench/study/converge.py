@@ -63,6 +63,10 @@ ROWS = (
         {"object_px": SPAN_PX}, 5 * POSE_SAMPLES, "budget-5x", ("iss-ladder-low",)),
     Row("span-tight-5x", "5x, the span's crop at 80 px (1.3 spans, not 1.55) at 64 px",
         {"object_px": SPAN_PX, "crop_px": 80}, 5 * POSE_SAMPLES, "budget-5x"),
+    # 5x is ~14 min a model at the 245 samples/s of a fast 2-core machine but ~33 min at the
+    # ~100 of a typical one; 3x fits the 20 minutes a model there
+    Row("span-tight-3x", "span-tight at 3x the budget (~20 min a model at ~100 samples/s)",
+        {"object_px": SPAN_PX, "crop_px": 80}, 3 * POSE_SAMPLES, "span-tight-5x"),
 )
 
 

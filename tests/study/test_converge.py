@@ -46,6 +46,8 @@ def test_the_stages_borrow_the_screen_and_run_each_target_after_its_render(tmp_p
     assert len([k for k in recipe if "iss-ladder-low-1.1.0/r0-105mm/recipe/span-5x/" in k]) == 3
     span = next(s for s in stages if s.key.endswith("recipe/span-tight-5x/seed0"))
     assert "50 epochs" in span.what and span.units == 50 * 4000
+    short = next(s for s in stages if s.key.endswith("iss-ladder-low-1.1.0/r0-105mm/recipe/span-tight-3x/seed2"))
+    assert "30 epochs" in short.what and short.units == 30 * 4000
 
 
 def test_span_rows_resample_the_ten_degree_object_to_the_nominal_size(specs):

@@ -44,7 +44,11 @@ SPAN_PX = 62.0
 class Row:
     """A recipe row: its name, what it changes, its settings over the ``cpu`` preset, its
     budget of training samples, the row it varies (``against``: the paired comparison that
-    says what its change is worth) and the targets (dataset names) it runs on."""
+    says what its change is worth) and the targets (dataset names) it runs on. A ``ladder``
+    row is trained by the ladder's own pose stage (:func:`rsobench.study.stages.pose_stage`,
+    scored on test), so that a ladder run with it as its preset (``ladder-learned``) copies
+    these runs instead of training them again; the others are rows of the pose recipe
+    (:func:`rsobench.study.recipe.recipe_stage`, scored on val and test)."""
 
     name: str
     changes: str
@@ -52,6 +56,7 @@ class Row:
     samples: int
     against: str | None
     datasets: tuple[str, ...] = tuple(name for name, _ in TARGETS)
+    ladder: bool = False
 
 
 ROWS = (
@@ -66,7 +71,7 @@ ROWS = (
     # 5x is ~14 min a model at the 245 samples/s of a fast 2-core machine but ~33 min at the
     # ~100 of a typical one; 3x fits the 20 minutes a model there
     Row("span-tight-3x", "span-tight at 3x the budget (~20 min a model at ~100 samples/s)",
-        {"object_px": SPAN_PX, "crop_px": 80}, 3 * POSE_SAMPLES, "span-tight-5x"),
+        {"object_px": SPAN_PX, "crop_px": 80}, 3 * POSE_SAMPLES, "span-tight-5x", ladder=True),
 )
 
 
@@ -89,8 +94,9 @@ def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -
             if name not in row.datasets:
                 continue
             for seed in sitting.seeds:
-                if row.name == "preset":            # the ladder's screen: the stage ladder-truth runs
-                    stage = pose_stage(spec, "none", {}, seed, None, condition, samples=row.samples)
+                if row.name == "preset" or row.ladder:      # the ladder's own stage (the preset's: ladder-truth's)
+                    stage = pose_stage(spec, "none", {}, seed, None, condition, params=row.params or None,
+                                       samples=row.samples)
                 else:
                     epochs = budget_epochs(row.samples, split_size(spec, "train"))
                     stage = recipe_stage(spec, row.name, {**row.params, "epochs": epochs}, seed,

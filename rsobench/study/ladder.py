@@ -322,12 +322,14 @@ def _gap(row, variant: str) -> str:
 
 
 def ladder_markdown(frame: pd.DataFrame, seeds: tuple[int, ...], variants: tuple[str, ...] = VARIANTS,
-                    study: str = "ladder") -> str:
+                    study: str = "ladder", preset: str | None = None) -> str:
     """The ladder table, its recovery table and how to read them; ``variants``: the recovery
-    variants whose pose models the study runs (none: the screen alone)."""
+    variants whose pose models the study runs (none: the screen alone); ``preset``: what the
+    pose preset is (default: ``resnet18-svd`` at :data:`POSE_SAMPLES`)."""
     inputs = ("none", *variants, CLEAN)
+    preset = preset or f"`{POSE_METHOD}`, {POSE_SAMPLES:,} training samples"
     lines = ["# The severity ladder: when does recovery help pose?", "",
-             f"The pose preset (`{POSE_METHOD}`, {POSE_SAMPLES:,} training samples) on each input, mean angular "
+             f"The pose preset ({preset}) on each input, mean angular "
              f"error in rad over the test images (± the std over seeds; seeds counted), on every rung; chance "
              f"{CHANCE_RAD:.2f}. *Headroom* is clean - none paired on the same test images, seeds and images "
              "resampled (95% interval): recovery can help pose only where it is measurably below 0. *Gap closed* "
@@ -519,13 +521,13 @@ def learning_markdown(frame: pd.DataFrame, rung: str) -> str:
 
 def write_ladder_tables(board: str | Path, rungs: list[Rung], seeds: tuple[int, ...],
                         lookup_rows: dict[str, list[str]] | None = None, lookup: str | None = None,
-                        variants: tuple[str, ...] = VARIANTS, study: str = "ladder") -> str:
+                        variants: tuple[str, ...] = VARIANTS, study: str = "ladder", preset: str | None = None) -> str:
     """``<board>/<STEM>-ladder.{md,csv,png}``, and with ``lookup_rows`` and ``lookup`` (see
     :func:`learning_frame`) ``<board>/<STEM>-learning.csv`` and its table in the Markdown;
-    ``variants`` and ``study`` as :func:`ladder_markdown`; returns the Markdown."""
+    ``variants``, ``study`` and ``preset`` as :func:`ladder_markdown`; returns the Markdown."""
     board = Path(board)
     frame = ladder_frame(board, rungs)
-    markdown = ladder_markdown(frame, seeds, variants, study)
+    markdown = ladder_markdown(frame, seeds, variants, study, preset)
     learning = learning_frame(board, lookup_rows, lookup) if lookup_rows else pd.DataFrame()
     if len(learning):
         markdown += "\n" + learning_markdown(learning, rungs[0].name)

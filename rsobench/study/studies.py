@@ -22,7 +22,11 @@
   every row with 3 seeds;
 - ``ladder-recipe``: rows of the pose recipe toward a preset that has learned
   (:mod:`rsobench.study.converge`), 3 seeds, on the ladder's nominal rung and its 10 deg
-  pass (``iss-ladder-1.1.0``, ``iss-ladder-low-1.1.0``), each against the lookup.
+  pass (``iss-ladder-1.1.0``, ``iss-ladder-low-1.1.0``), each against the lookup;
+- ``ladder-learned``: the ladder again on the 1.1.0 renders with ``ladder-recipe``'s row
+  :data:`~rsobench.study.learned.LEARNED_ROW` as the pose preset (:mod:`rsobench.study.learned`),
+  its recovery rows and U-Nets borrowed from ``ladder-truth``, and the answer side by side
+  with the still-learning preset's.
 
 Run one with ``rsobench study run NAME`` (:mod:`rsobench.study.engine`).
 """
@@ -36,6 +40,7 @@ from .engine import Sitting, Stage, Study
 from .ladder import LADDER_SPECS, NOMINAL, POSE_SAMPLES, RUNGS, ladder_stages
 from .protocols import CLASSICAL, POSE_INPUTS, UNETS
 from .converge import ROWS as CONVERGE_ROWS, TARGETS, converge_stages
+from .learned import LEARNED_ROW, STILL_LEARNING_BOARDS, learned_stages
 from .recipe import ROWS, recipe_stage, write_recipe_table
 from .truth import REFERENCE_BOARD, TRUTH_SPECS, truth_stages
 from .stages import (board_tables, control_stage, dataset_stage, pose_stage, record_inputs, report_stage,
@@ -182,6 +187,11 @@ def _converge(sitting: Sitting) -> list[Stage]:
     return converge_stages(sitting, {spec.name: spec for spec in map(_spec, TRUTH_SPECS)})
 
 
+def _learned(sitting: Sitting) -> list[Stage]:
+    return learned_stages(sitting, {spec.name: spec for spec in map(_spec, TRUTH_SPECS)},
+                          {spec.name: spec for spec in map(_spec, LADDER_SPECS)})
+
+
 STUDIES = {
     "tiny": Study("tiny", "a stage of each kind on iss-tiny (32 frames): two recovery rows, a U-Net, the pose "
                           "recipe on none and on the U-Net's output with nearest-train, random, the tables "
@@ -224,6 +234,13 @@ STUDIES = {
                                             f"{' and '.join(TRUTH_SPECS)}, none, 3 seeds, each against nearest-train "
                                             "on the mean and the median", "leaderboard/ladder-recipe", (0, 1, 2),
                            _converge, borrows=("leaderboard/ladder-truth",)),
+    "ladder-learned": Study("ladder-learned", f"the ladder again with a pose preset that has learned (ladder-recipe's "
+                                              f"row {LEARNED_ROW}) on {' and '.join(TRUTH_SPECS)}: the headroom "
+                                              "screen (3 seeds) on every rung, then each recovery variant's pose "
+                                              "models where the headroom is measurable; recovery rows and U-Nets "
+                                              "borrowed from ladder-truth; the answer side by side with the "
+                                              "still-learning preset's", "leaderboard/ladder-learned", (0, 1, 2),
+                            _learned, borrows=("leaderboard/ladder-recipe", *STILL_LEARNING_BOARDS)),
 }
 
 

@@ -33,21 +33,23 @@ def test_the_stages_borrow_the_screen_and_run_each_target_after_its_render(tmp_p
     keys = [s.key for s in stages]
     screen = {s.key: s.outputs for s in truth_stages(Sitting(get_study("ladder-truth"), tmp_path, tmp_path / "c",
                                                              (0, 1, 2)), specs, specs, tmp_path / "old")}
-    presets = [s for s in stages if s.key.startswith("train/") and "/recipe/" not in s.key]
+    presets = [s for s in stages if s.key.startswith("train/") and "/recipe/" not in s.key and "object_px" not in s.what]
     assert len(presets) == 3 * len(TARGETS)
     assert all(screen.get(s.key) == s.outputs for s in presets)          # the same stages: copied, not trained
     low = keys.index("dataset/iss-ladder-low-1.1.0")
     assert keys[0] == "dataset/iss-ladder-1.1.0" and all("iss-ladder-low" not in k for k in keys[:low])
     assert keys[-2:] == ["table/converge", "report/study"]
     recipe = [k for k in keys if "/recipe/" in k]
-    per_target = {name: sum(name in row.datasets for row in ROWS if row.name != "preset") for name, _ in TARGETS}
+    per_target = {name: sum(name in row.datasets for row in ROWS if row.name != "preset" and not row.ladder)
+                  for name, _ in TARGETS}
     assert len(recipe) == 3 * sum(per_target.values())
     assert not [k for k in recipe if "iss-ladder-1.1.0" in k and "/span-5x/" in k]       # the preset's crop there
     assert len([k for k in recipe if "iss-ladder-low-1.1.0/r0-105mm/recipe/span-5x/" in k]) == 3
     span = next(s for s in stages if s.key.endswith("recipe/span-tight-5x/seed0"))
     assert "50 epochs" in span.what and span.units == 50 * 4000
-    short = next(s for s in stages if s.key.endswith("iss-ladder-low-1.1.0/r0-105mm/recipe/span-tight-3x/seed2"))
-    assert "30 epochs" in short.what and short.units == 30 * 4000
+    ladder_rows = [s for s in stages if s.key.startswith("train/") and "/recipe/" not in s.key and "object_px" in s.what]
+    assert len(ladder_rows) == 3 * len(TARGETS)                   # span-tight-3x: the ladder's own pose stages
+    assert all("30 epochs" in s.what and s.units == 30 * 4000 for s in ladder_rows)
 
 
 def test_span_rows_resample_the_ten_degree_object_to_the_nominal_size(specs):

@@ -65,12 +65,11 @@ def learned_stages(sitting: Sitting, specs: dict, old_specs: dict, row: Row | No
                *(f"{SIDE_STEM}.{ext}" for ext in ("md", "csv", "png")))
 
     def tables(sitting: Sitting) -> None:
-        from .studies import get_study
-
         truth_board, ladder_board = (_board(sitting, b) for b in STILL_LEARNING_BOARDS)
-        screen = ladder_plan(Sitting(get_study("ladder-truth"), truth_board, sitting.cache, sitting.seeds),
+        # the records the other boards' plans declare (a plan reads its board only for its gates)
+        screen = ladder_plan(Sitting(sitting.study, truth_board, sitting.cache, sitting.seeds),
                              specs, rungs, gated=False, lookup=False).rungs
-        variants = ladder_plan(Sitting(get_study("ladder"), ladder_board, sitting.cache, sitting.seeds),
+        variants = ladder_plan(Sitting(sitting.study, ladder_board, sitting.cache, sitting.seeds),
                                old_specs, rungs, lookup=False).rungs
         text = write_ladder_tables(sitting.board, plan.rungs, sitting.seeds, {"preset": nominal.pose.get("none", [])},
                                    nominal.nearest.get("none"), study=sitting.study.name, preset=preset_text(row))

@@ -112,37 +112,49 @@ def side_by_side_markdown(frame: pd.DataFrame, presets: list[Preset]) -> str:
 
 
 def side_by_side_figure(frame: pd.DataFrame, path: str | Path) -> None:
-    """Per preset (line style) against FWHMs across the object (log axis): left, the
-    headroom with its interval; right, each variant's difference from ``none`` (colour)."""
+    """Against FWHMs across the object (log axis), a line per preset (style) and pass
+    (marker; rungs of two ranges differ in object size and phase angle as well as seeing,
+    so their points are not joined): left, the headroom with its interval; right, each
+    variant's difference from ``none`` (colour). The presets' points are set a little apart
+    so that their intervals can be told apart."""
     from matplotlib.ticker import FuncFormatter
 
     fig = new_figure(11, 4.2)
     left, right = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-    styles = ["-", "--", ":", "-."]
+    styles, markers = ["-", "--", ":", "-."], "os^Dv"
     colours = dict(zip(VARIANTS, ("#1f77b4", "#2ca02c", "#9467bd")))
-    for number, (label, part) in enumerate(frame.groupby("preset", sort=False)):
-        part = part.sort_values("fwhms_across")
-        x = part.fwhms_across.to_numpy(float)
-        style = styles[number % len(styles)]
-        for ax, key, colour, name in [(left, "headroom", "#d62728", "headroom"),
-                                      *[(right, f"{v}_vs_none", colours[v], v) for v in VARIANTS]]:
-            y = part[key].to_numpy(float)
-            ok = np.isfinite(x) & np.isfinite(y)
-            if not ok.any():
-                continue
-            low, high = part[key + "_low"].to_numpy(float)[ok], part[key + "_high"].to_numpy(float)[ok]
-            ax.errorbar(x[ok], y[ok], yerr=np.vstack([y[ok] - low, high - y[ok]]), ls=style, marker="o", ms=4, capsize=2,
-                        color=colour, lw=1.2, label=f"{name}, {label}")
+    passes = list(dict.fromkeys(frame.rung.str.split("/").str[0])) if len(frame) else []
+    presets = list(dict.fromkeys(frame.preset)) if len(frame) else []
+    for number, label in enumerate(presets):
+        nudge = 1 + 0.03 * (number - (len(presets) - 1) / 2)
+        for p_number, name in enumerate(passes):
+            part = frame[(frame.preset == label) & (frame.rung.str.split("/").str[0] == name)]
+            part = part.sort_values("fwhms_across")
+            x = part.fwhms_across.to_numpy(float) * nudge
+            for ax, key, colour, what in [(left, "headroom", "#d62728", "headroom"),
+                                          *[(right, f"{v}_vs_none", colours[v], v) for v in VARIANTS]]:
+                y = part[key].to_numpy(float)
+                ok = np.isfinite(x) & np.isfinite(y)
+                if not ok.any():
+                    continue
+                low, high = part[key + "_low"].to_numpy(float)[ok], part[key + "_high"].to_numpy(float)[ok]
+                ax.errorbar(x[ok], y[ok], yerr=np.vstack([y[ok] - low, high - y[ok]]), ls=styles[number % 4],
+                            marker=markers[p_number % len(markers)], ms=4, capsize=2, color=colour, lw=1.2,
+                            label=f"{what}, {label}" if p_number == 0 else None)
+    x = frame.fwhms_across.to_numpy(float) if len(frame) else np.array([])
     for ax, title in ((left, "Headroom: clean - none"), (right, "Each recovery variant - none")):
         ax.axhline(0, color="black", lw=0.8)
+        for p_number, name in enumerate(passes):
+            ax.plot([], [], marker=markers[p_number % len(markers)], ls="none", color="black", label=name)
         ax.set_xscale("log")
         ax.set_xlabel("seeing FWHMs across the object")
         ax.set_ylabel("difference in mean angular error (rad)")
         ax.set_title(title, fontsize=9)
+        if np.isfinite(x).any():
+            ax.set_xticks([t for t in (3, 4, 6, 8, 12, 16, 24, 32) if np.nanmin(x) * 0.8 <= t <= np.nanmax(x) * 1.25])
         ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
         ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: ""))
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=7)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     save_figure(fig, path)
 

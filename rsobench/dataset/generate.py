@@ -221,8 +221,8 @@ def claim_folder(folder: Path, spec: DatasetSpec) -> None:
 
 
 def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, scheduler: str | None = None,
-             chunk_size: int | None = None, progress: bool = True, archive: str | Path | None = None,
-             pack: bool = True) -> GenerateResult:
+             chunk_size: int | None = None, progress: bool = True, archive: str | Path | None = None
+             ) -> GenerateResult:
     """Make a spec's dataset in ``<out>/<name>-<version>``, resuming finished work.
 
     Parameters
@@ -241,10 +241,8 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
         Show progress bars.
     archive : path, optional
         A render archive's folder (:mod:`rsobench.dataset.archive`): the renders it holds are
-        restored before any is rendered, and (with ``pack``) every block of renders that is
-        complete is packed into it, as soon as it is.
-    pack : bool
-        Pack complete blocks into ``archive`` (False: only restore from it).
+        restored before any is rendered, and every block of new renders is packed into it as
+        soon as it is full.
     """
     start = time.perf_counter()
     if workers < 1:
@@ -258,7 +256,7 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
     renders = None if archive is None else RenderArchive(archive, spec.dataset_id, spec.render_sha256(),
                                                           samples.sample_id)
     restored = renders.restore(folder) if renders is not None else 0
-    pack_blocks = (lambda: renders.pack(folder)) if renders is not None and pack else (lambda: None)
+    pack_blocks = (lambda: renders.pack(folder)) if renders is not None else (lambda: None)
     pack_blocks()
     manifest_path = folder / MANIFEST_FILE
     missing = [p for p in (*samples.clean_path, *table.degraded_path) if not (folder / p).exists()]

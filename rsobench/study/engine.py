@@ -144,10 +144,11 @@ class Study:
     the boards of other studies (paths as ``board`` gives them) whose outputs this study's
     stages may copy instead of running: a pending stage whose every output one of them holds,
     and passes its checks, is copied from there. ``render_archives``: the board keeps the
-    clean renders of every dataset the study generates, in blocks committed as they fill
-    (``renders/<dataset id>/``, :mod:`rsobench.dataset.archive`), for datasets that take
-    longer to render than a sitting lasts; a sitting on a new machine restores them, and a
-    study that borrows the board restores from it too."""
+    clean renders of every dataset the study generates that no board of it (its own, those
+    it borrows) keeps yet, in blocks committed as they fill (``renders/<dataset id>/``,
+    :mod:`rsobench.dataset.archive`), for datasets that take longer to render than a sitting
+    lasts; a sitting on a new machine restores them, and studies that borrow the board
+    restore from it (and pack what they render into it)."""
 
     name: str
     description: str
@@ -199,16 +200,16 @@ class Sitting:
         base = {"data": self.data, "results": self.results}.get(root) if sep and pattern else None
         return base is not None and base.is_dir() and next(base.glob(pattern), None) is not None
 
-    def render_archive(self, dataset_id: str) -> tuple[Path | None, bool]:
-        """Where a dataset's render archive is, and whether this sitting packs into it: the
-        board's own (``renders/<dataset id>``) where the study keeps archives or the board has
-        one, else a borrowed board's that exists (restored from, never written), else none."""
-        own = self.board / RENDERS / dataset_id
-        if self.study.render_archives or archived_frames(own):
-            return own, True
-        borrowed = next((b / RENDERS / dataset_id for b in self.borrows if archived_frames(b / RENDERS / dataset_id)),
-                        None)
-        return borrowed, False
+    def render_archive(self, dataset_id: str) -> Path | None:
+        """A dataset's render archive (``renders/<dataset id>``), restored from and packed
+        into: the one in this board or a borrowed board that holds one (one archive a
+        dataset, whichever study made it first), else this board's where the study keeps
+        archives, else none."""
+        found = (b / RENDERS / dataset_id for b in (self.board, *self.borrows))
+        existing = next((a for a in found if archived_frames(a)), None)
+        if existing is not None:
+            return existing
+        return self.board / RENDERS / dataset_id if self.study.render_archives else None
 
     def dataset(self, spec) -> Path:
         """The folder of ``spec``'s dataset in the cache, generated first where it is not
@@ -219,16 +220,16 @@ class Sitting:
         from ..dataset.generate import dataset_folder, generate
 
         folder = dataset_folder(spec, self.data)
-        archive, pack = self.render_archive(spec.dataset_id)
+        archive = self.render_archive(spec.dataset_id)
         complete = (folder / "manifest.json").is_file()
-        if complete and not pack:
+        if complete and archive is None:
             return folder
         if not complete:
             held = f", {archived_frames(archive):,} of its renders from {archive}" if archive else ""
             self.echo(f"    {spec.dataset_id} is not in the cache ({self.data}): generating it (the same spec gives "
                       f"the same bytes{held})")
         t0 = time.perf_counter()
-        generate(spec, out=self.data, progress=self.progress, archive=archive, pack=pack)
+        generate(spec, out=self.data, progress=self.progress, archive=archive)
         if complete:
             return folder
         self.regenerated[spec.dataset_id] = time.perf_counter() - t0
@@ -468,7 +469,7 @@ def without_archived_renders(stages: list[Stage], sitting: Sitting) -> list[Stag
     (a dataset stage's, a preparation's that generates a dataset): restoring them takes
     seconds, so the estimates count only the frames still to render."""
     def left(dataset_id: str, units: int) -> int:
-        archive, _ = sitting.render_archive(dataset_id)
+        archive = sitting.render_archive(dataset_id)
         return max(0, units - archived_frames(archive)) if archive is not None else units
 
     out = []

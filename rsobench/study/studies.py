@@ -233,14 +233,15 @@ STUDIES = {
                                             f"on {' and '.join(f'{n}/{c}' for n, c in TARGETS)} of "
                                             f"{' and '.join(TRUTH_SPECS)}, none, 3 seeds, each against nearest-train "
                                             "on the mean and the median", "leaderboard/ladder-recipe", (0, 1, 2),
-                           _converge, borrows=("leaderboard/ladder-truth",)),
+                           _converge, borrows=("leaderboard/ladder-truth",), render_archives=True),
     "ladder-learned": Study("ladder-learned", f"the ladder again with a pose preset that has learned (ladder-recipe's "
                                               f"row {LEARNED_ROW}) on {' and '.join(TRUTH_SPECS)}: the headroom "
                                               "screen (3 seeds) on every rung, then each recovery variant's pose "
                                               "models where the headroom is measurable; recovery rows and U-Nets "
                                               "borrowed from ladder-truth; the answer side by side with the "
                                               "still-learning preset's", "leaderboard/ladder-learned", (0, 1, 2),
-                            _learned, borrows=("leaderboard/ladder-recipe", *STILL_LEARNING_BOARDS)),
+                            _learned, borrows=("leaderboard/ladder-recipe", *STILL_LEARNING_BOARDS),
+                            render_archives=True),
 }
 
 

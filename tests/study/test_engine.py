@@ -390,7 +390,7 @@ def test_a_board_that_keeps_renders_packs_them_and_a_new_machine_restores_them(t
     first = Sitting(keeping, board, first_cache, (0,), "cpu", progress=False, echo=lambda _: None)
     first.dataset(spec)
     archive = board / engine.RENDERS / spec.dataset_id
-    assert engine.archived_frames(archive) == 32 and first.render_archive(spec.dataset_id) == (archive, True)
+    assert engine.archived_frames(archive) == 32 and first.render_archive(spec.dataset_id) == archive
 
     lines: list[str] = []
     new_cache = tmp_path / "new-cache"
@@ -405,6 +405,8 @@ def test_a_board_that_keeps_renders_packs_them_and_a_new_machine_restores_them(t
     borrower = replace(get_study("tiny"), name="borrower")
     third = Sitting(borrower, tmp_path / "other-board", tmp_path / "third-cache", (0,), "cpu", progress=False,
                     echo=lambda _: None, borrows=(board,))
-    assert third.render_archive(spec.dataset_id) == (archive, False)        # restored from, never written
-    assert Sitting(borrower, tmp_path / "other-board", tmp_path / "c", (0,)).render_archive(spec.dataset_id) == \
-        (None, False)
+    assert third.render_archive(spec.dataset_id) == archive            # the one archive of the dataset
+    assert Sitting(borrower, tmp_path / "other-board", tmp_path / "c", (0,)).render_archive(spec.dataset_id) is None
+    keeping_too = replace(keeping, name="keeper")
+    assert Sitting(keeping_too, tmp_path / "kb", tmp_path / "c", (0,)).render_archive(spec.dataset_id) == \
+        tmp_path / "kb" / engine.RENDERS / spec.dataset_id                 # none anywhere: its own

@@ -58,3 +58,18 @@ def spec_dict(path: Path = DATASETS / "iss-tiny.toml") -> dict:
     import tomllib
 
     return tomllib.loads(path.read_text())
+
+
+def write_pose_record(board: Path, relative: str, errors) -> None:
+    """A pose record at ``board/relative`` whose per-sample results are ``errors`` (sample
+    ids 0, 1, ...): what the study tables read, made up with known errors."""
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    path = board / relative
+    path.parent.mkdir(parents=True, exist_ok=True)
+    results = path.with_suffix(".parquet")
+    pd.DataFrame({"sample_id": np.arange(len(errors)), "angular_error": errors}).to_parquet(results)
+    path.write_text(json.dumps({"record_schema_version": 3, "results_file": results.name, "metrics": {}}))

@@ -18,6 +18,7 @@ from rsobench.dataset.spec import load_spec
 from rsobench.sim.epsf import kernel_fwhm_px
 from rsobench.study.engine import Sitting, dataset_card
 from rsobench.study.ladder import CLEAN, LADDER_SPECS, RUNGS, Rung, ladder_frame, ladder_stages, write_ladder_tables
+from conftest import write_pose_record
 
 REPO = Path(__file__).resolve().parents[2]
 ISS_SPAN_M = math.hypot(109.0, 73.0)     # NASA's published size of the station: 109 m (truss) by 73 m
@@ -101,24 +102,16 @@ def test_fwhms_across_come_from_the_built_epsfs(tiny_dataset):
 # records on a board, made up with known errors
 
 
-def _write_pose(board: Path, relative: str, errors: np.ndarray) -> None:
-    path = board / relative
-    path.parent.mkdir(parents=True, exist_ok=True)
-    results = path.with_suffix(".parquet")
-    pd.DataFrame({"sample_id": np.arange(len(errors)), "angular_error": errors}).to_parquet(results)
-    path.write_text(json.dumps({"record_schema_version": 3, "results_file": results.name, "metrics": {}}))
-
-
 def _rung_with_records(board: Path, rng, none=1.0, clean=0.7, gk=0.85, seeds=3, images=400) -> Rung:
     rung = Rung("iss-ladder-1.0.0", "r0-50mm")
     base = rng.gamma(2.0, 0.5, size=images)            # per-image difficulty, shared by every input
     for name, level in (("none", none), ("gk-tikhonov", gk), (CLEAN, clean)):
         for seed in range(seeds):
             relative = f"records/{name}/seed{seed}.json"
-            _write_pose(board, relative, level * base + rng.normal(0, 0.05, images) + 0.02 * seed)
+            write_pose_record(board, relative, level * base + rng.normal(0, 0.05, images) + 0.02 * seed)
             rung.pose.setdefault(name, []).append(relative)
     relative = "records/none/nearest-train.json"
-    _write_pose(board, relative, 0.9 * base + rng.normal(0, 0.05, images))
+    write_pose_record(board, relative, 0.9 * base + rng.normal(0, 0.05, images))
     rung.nearest["none"] = relative
     return rung
 
@@ -219,7 +212,7 @@ def test_recovery_pose_stages_join_only_rungs_with_headroom(tmp_path, specs):
         if key.startswith("train/iss-ladder-1.0.0/r0-50mm/resnet18-svd/none/") or (
                 key.startswith("train/iss-ladder-1.0.0/r0-105mm/resnet18-svd/clean/")):
             level = 0.6 if "/clean/" in key else 1.0
-            _write_pose(tmp_path, next(o for o in stage.outputs if o.endswith(".json")),
+            write_pose_record(tmp_path, next(o for o in stage.outputs if o.endswith(".json")),
                         level * base + rng.normal(0, 0.05, 1000))
     keys = [s.key for s in ladder_stages(sitting, specs)]
     gated = [k for k in keys if k.startswith("train/") and any(f"/resnet18-svd/{v}" in k for v in
@@ -257,7 +250,7 @@ def test_the_learning_table_against_the_lookup_matches_a_direct_computation(tmp_
         for seed in range(seeds):
             relative = f"records/{name}/seed{seed}.json"
             errors = level * base + rng.normal(0, 0.03, base.size) + 0.01 * seed
-            _write_pose(tmp_path, relative, errors)
+            write_pose_record(tmp_path, relative, errors)
             record = json.loads((tmp_path / relative).read_text())
             record["checkpoint"] = {"budget": {"samples_seen": samples, "epochs": samples // 4000,
                                                "train_seconds": 60.0 * (seed + 1)}}
@@ -265,7 +258,7 @@ def test_the_learning_table_against_the_lookup_matches_a_direct_computation(tmp_
             rows.setdefault(name, []).append(relative)
             m.setdefault(name, []).append(errors)
     rows["budget-4x"].append("records/budget-4x/seed3.json")           # not in the board yet: left out
-    _write_pose(tmp_path, "records/nearest.json", 0.7 * base)
+    write_pose_record(tmp_path, "records/nearest.json", 0.7 * base)
     frame = learning_frame(tmp_path, rows, "records/nearest.json").set_index("row")
     m = {name: np.stack(errors) for name, errors in m.items()}
     lookup = 0.7 * base[None]

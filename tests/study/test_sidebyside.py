@@ -13,14 +13,7 @@ from rsobench.bench.compare import paired_difference
 from rsobench.methods.store import CLEAN
 from rsobench.study.ladder import Rung
 from rsobench.study.sidebyside import Preset, side_by_side_frame, write_side_by_side
-
-
-def _write_pose(board: Path, relative: str, errors: np.ndarray) -> None:
-    path = board / relative
-    path.parent.mkdir(parents=True, exist_ok=True)
-    results = path.with_suffix(".parquet")
-    pd.DataFrame({"sample_id": np.arange(len(errors)), "angular_error": errors}).to_parquet(results)
-    path.write_text(json.dumps({"record_schema_version": 3, "results_file": results.name, "metrics": {}}))
+from conftest import write_pose_record
 
 
 def _card(board: Path, dataset_id: str, fwhms: dict[str, float]) -> None:
@@ -35,7 +28,7 @@ def _rung(board: Path, dataset_id: str, condition: str, levels: dict[str, float]
     for name, level in levels.items():
         for seed in range(3):
             relative = f"records/{dataset_id}/{condition}/{name}/seed{seed}.json"
-            _write_pose(board, relative, level * base + rng.normal(0, 0.05, images) + 0.01 * seed)
+            write_pose_record(board, relative, level * base + rng.normal(0, 0.05, images) + 0.01 * seed)
             rung.pose.setdefault(name, []).append(relative)
     return rung
 

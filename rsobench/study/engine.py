@@ -216,13 +216,16 @@ class Sitting:
         there (it says so). A regenerated dataset is checked against the board's card of it
         (``datasets/<dataset_id>.json``, written by the dataset stage); one that differs gets
         a card of its own beside it (``datasets/<dataset_id>-<files sha256, 12 digits>.json``),
-        so every version of the bytes that the board's records name has one."""
+        so every version of the bytes that the board's records name has one. Where the study
+        keeps a render archive of it, a dataset in the cache whose renders the archive lacks
+        (made before, or elsewhere) has them packed first."""
         from ..dataset.generate import dataset_folder, generate
+        from ..dataset.layout import load_manifest
 
         folder = dataset_folder(spec, self.data)
         archive = self.render_archive(spec.dataset_id)
         complete = (folder / "manifest.json").is_file()
-        if complete and archive is None:
+        if complete and (archive is None or archived_frames(archive) >= load_manifest(folder)["counts"]["total"]):
             return folder
         if not complete:
             held = f", {archived_frames(archive):,} of its renders from {archive}" if archive else ""

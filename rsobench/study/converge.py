@@ -80,12 +80,15 @@ def _stem(spec, condition: str) -> str:
 
 
 def converge_stages(sitting: Sitting, specs: dict, rows=ROWS, targets=TARGETS) -> list[Stage]:
-    """Per target (in ``targets`` order, ``specs`` by dataset name): its dataset,
-    ``nearest-train`` on none, then every row with every seed (a row's seeds together, so
-    that a row's comparison is complete before the next row starts); then the tables and
-    the report. A sitting that cannot render the second target's dataset works on the first."""
+    """Per target (``specs`` by dataset name): its dataset, ``nearest-train`` on none, then
+    every row with every seed (a row's seeds together, so that a row's comparison is
+    complete before the next row starts); then the tables (in ``targets`` order) and the
+    report. The targets' stages run last target first: the 10 deg pass's dataset is the one
+    ``ladder-truth`` renders last (its renders archived there), and the nominal rung's rows
+    added since its first sitting need the peak's render again; a sitting that cannot render
+    one target's dataset works on the other's."""
     stages, runs, tests, nearest = [], [], {}, {}
-    for name, condition in targets:
+    for name, condition in reversed(targets):
         spec = specs[name]
         control = control_stage(spec, "nearest-train", "none", condition=condition)
         target = [control]

@@ -36,8 +36,8 @@ def test_the_stages_borrow_the_screen_and_run_each_target_after_its_render(tmp_p
     presets = [s for s in stages if s.key.startswith("train/") and "/recipe/" not in s.key and "object_px" not in s.what]
     assert len(presets) == 3 * len(TARGETS)
     assert all(screen.get(s.key) == s.outputs for s in presets)          # the same stages: copied, not trained
-    low = keys.index("dataset/iss-ladder-low-1.1.0")
-    assert keys[0] == "dataset/iss-ladder-1.1.0" and all("iss-ladder-low" not in k for k in keys[:low])
+    nominal = keys.index("dataset/iss-ladder-1.1.0")         # the 10 deg pass first (ladder-truth's last render)
+    assert keys[0] == "dataset/iss-ladder-low-1.1.0" and all("iss-ladder-1.1.0" not in k for k in keys[:nominal])
     assert keys[-2:] == ["table/converge", "report/study"]
     recipe = [k for k in keys if "/recipe/" in k]
     per_target = {name: sum(name in row.datasets for row in ROWS if row.name != "preset" and not row.ladder)

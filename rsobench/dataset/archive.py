@@ -71,19 +71,20 @@ class RenderArchive:
         """The sample ids whose renders the archive holds."""
         return {i for entry in self.index["blocks"].values() for i in entry["ids"]}
 
-    def pack(self, dataset: str | Path) -> list[str]:
+    def pack(self, dataset: str | Path, flush: bool = False) -> list[str]:
         """Pack the renders in ``dataset`` that the archive lacks, :attr:`block` to a tar, in
         the order of their sample ids, as soon as that many are there (the rest once every
-        render is); return the names of the tars written. The renders arrive in no fixed
-        order (the cluster finishes chunks as it can), so a block is the next ``block`` of
-        them, whatever their ids. Each tar and then the index are written to a temporary name
-        and renamed: a killed run leaves the archive as it was."""
+        render is, or at once with ``flush``: a run that stops keeps what it made); return the
+        names of the tars written. The renders arrive in no fixed order (the cluster finishes
+        chunks as it can), so a block is the next ``block`` of them, whatever their ids. Each
+        tar and then the index are written to a temporary name and renamed: a killed run
+        leaves the archive as it was."""
         dataset = Path(dataset)
         archived = self.archived()
         waiting = [i for i in self.ids if i not in archived]
         present = [i for i in waiting if (dataset / clean_relpath(i)).is_file()]
         written = []
-        while len(present) >= self.block or (present and len(present) == len(waiting)):
+        while len(present) >= self.block or (present and (flush or len(present) == len(waiting))):
             ids, present = present[:self.block], present[self.block:]
             waiting = [i for i in waiting if i not in set(ids)]
             name = f"clean-{len(self.index['blocks']) + 1:03d}.tar"

@@ -282,11 +282,16 @@ def generate(spec: DatasetSpec, out: str | Path = "data", workers: int = 1, sche
             for c in spec.conditions}
     with dask_client(workers, scheduler) as client:
         if todo:
-            with FrameStore(folder, tuple(jobs.values()), groups, on_stored=pack_blocks) as store:
-                models = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
-                                    description=f"render {spec.dataset_id}", unit="frame", total=len(groups),
-                                    initial=len(groups) - len(todo), progress=progress,
-                                    on_result=lambda result: store.submit(result["frames"]) or result["model"])
+            try:
+                with FrameStore(folder, tuple(jobs.values()), groups, on_stored=pack_blocks) as store:
+                    models = run_chunks(client, render_chunk, chunked(todo, size), config, str(folder),
+                                        description=f"render {spec.dataset_id}", unit="frame", total=len(groups),
+                                        initial=len(groups) - len(todo), progress=progress,
+                                        on_result=lambda result: store.submit(result["frames"]) or result["model"])
+            except BaseException:            # Ctrl-C, a failed chunk: the archive keeps what was rendered
+                if renders is not None:
+                    renders.pack(folder, flush=True)
+                raise
             model = models[0]
             pack_blocks()
         else:

@@ -45,11 +45,15 @@ def test_a_block_is_packed_once_it_is_full_and_the_rest_once_every_render_is_the
     assert archive.pack(tiny_copy) == ["clean-001.tar", "clean-002.tar", "clean-003.tar"]
     assert archive.frames() == 30 and 3 not in archive.archived()
     assert archive.pack(tiny_copy) == []                    # one waiting render: not a block, not the last
+    assert archive.pack(tiny_copy, flush=True) == ["clean-004.tar"] and archive.frames() == 31   # a run that stops
     kept.rename(tiny_copy / clean_relpath(3))
-    assert archive.pack(tiny_copy) == ["clean-004.tar"]
+    assert archive.pack(tiny_copy) == ["clean-005.tar"]
     assert archive.archived() == set(range(32))
     with tarfile.open(archive.folder / "clean-001.tar") as tar:
         assert tar.getnames() == [clean_relpath(i) for i in (0, 1, 2, 4, 5, 6, 7, 8, 9, 10)]
+    for name, ids in (("clean-004.tar", [31]), ("clean-005.tar", [3])):
+        with tarfile.open(archive.folder / name) as tar:
+            assert tar.getnames() == [clean_relpath(i) for i in ids]
     twins = [RenderArchive(tmp_path / name, tiny_spec.dataset_id, tiny_spec.render_sha256(), range(32), block=10)
              for name in ("one", "two")]
     assert [twin.pack(tiny_copy) for twin in twins] == [[f"clean-00{n}.tar" for n in (1, 2, 3, 4)]] * 2
@@ -105,3 +109,28 @@ def test_restore_fills_only_what_is_missing(tiny_spec, tiny_copy, tmp_path):
     assert (target / clean_relpath(0)).stat().st_mtime_ns == kept
     for i in (1, 9, 30):
         assert (target / clean_relpath(i)).read_bytes() == (tiny_copy / clean_relpath(i)).read_bytes()
+
+
+def test_a_run_stopped_by_ctrl_c_archives_what_it_rendered(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import DATASETS
+
+    archive = tmp_path / "archive"
+    cmd = [sys.executable, "-m", "rsobench.cli", "generate", "--spec", str(DATASETS / "iss-tiny.toml"),
+           "--out", str(tmp_path / "data"), "--chunk-size", "2", "--no-progress", "--archive", str(archive)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    clean = tmp_path / "data" / "iss-tiny-1.0.0" / "clean"
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(clean.glob("*.exr"))) < 4 and proc.poll() is None:
+        time.sleep(0.01)
+    os.kill(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=120) != 0
+    done = {int(p.stem) for p in clean.glob("*.exr")}
+    assert 0 < len(done) < 32, "the interrupt should land mid-run"
+    index = json.loads((archive / INDEX).read_text())
+    assert {i for b in index["blocks"].values() for i in b["ids"]} == done
